@@ -1,0 +1,1 @@
+"""MuJoCo reaching environments with joint-acceleration actions (see README)."""

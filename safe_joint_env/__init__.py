@@ -1,0 +1,41 @@
+"""safe-joint-env: robust joint-limit shields for joint-acceleration control.
+
+Closed-form acceleration bounds that keep every joint inside its position,
+velocity and acceleration limits in continuous time, for ever, despite a bounded
+additive acceleration disturbance, while the controller acts at discrete steps
+(Zanolli & Del Prete, IROS 2023; Del Prete, RA-L 2018).
+
+Only numpy (and, for the wrappers, gymnasium) are needed to import this package;
+numba, when installed, compiles the kernel.
+"""
+
+from safe_joint_env.bounds import (
+    AccBounds,
+    AccelerationBounds,
+    BoundsDetail,
+    Constraint,
+    acc_bounds,
+    acc_bounds_detail,
+    is_viable,
+    max_disturbance,
+)
+from safe_joint_env.errors import DisturbanceError, JointLimitsError, SafeJointError, StateError
+from safe_joint_env.limits import JointLimits
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AccBounds",
+    "AccelerationBounds",
+    "BoundsDetail",
+    "Constraint",
+    "DisturbanceError",
+    "JointLimits",
+    "JointLimitsError",
+    "SafeJointError",
+    "StateError",
+    "acc_bounds",
+    "acc_bounds_detail",
+    "is_viable",
+    "max_disturbance",
+]

@@ -1,0 +1,306 @@
+"""Per-joint math of the acceleration bounds: the single source of truth.
+
+Everything here is plain scalar Python (arithmetic, ``min``/``max``, ``math.sqrt``)
+so that the same source runs in three ways: compiled by numba (the fast path),
+as plain Python when numba is missing, and as a readable reference. Nothing in
+this module validates input; :mod:`safe_joint_env.bounds` does that once.
+
+Equation and algorithm numbers refer to Zanolli & Del Prete, "Robust Satisfaction
+of Joint Position and Velocity Bounds in Discrete-Time Acceleration Control of
+Robot Manipulators", IROS 2023, with the corrections listed in the README
+("Errata").
+"""
+
+from __future__ import annotations
+
+import math
+
+# Codes of the constraint that sets a bound (mirrored by bounds.Constraint).
+POSITION = 0
+VELOCITY = 1
+VIABILITY = 2
+ACCELERATION = 3
+RECOVERY = 4
+
+#: Relative size (x ddq_max) above which crossed raw bounds count as a conflict.
+CONFLICT_TOL = 1e-9
+
+
+def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
+    """Acceleration box of one joint.
+
+    Args are floats in rad, rad/s, rad/s^2 and s; ``w`` is the disturbance bound
+    (rad/s^2), ``inv_dt = 1 / dt``, ``naive`` selects Eq. (2) instead of
+    Alg. 3 + Alg. 4.
+
+    Returns:
+        ``(lower, upper, active_lower, active_upper, viable, conflict)``: the box
+        in rad/s^2 (always ``lower <= upper``), the codes of the constraints that
+        set each side, membership of the robust kernel (Eq. 11 with braking
+        capability ``ddq_max - w``) and whether the raw bounds crossed by more
+        than ``CONFLICT_TOL * ddq_max`` (then the box is collapsed to their midpoint).
+    """
+    brake = ddq_max - w  # worst-case braking capability (Eq. 9-10)
+    viable = _in_kernel(q, dq, q_min, q_max, dq_max, brake)
+
+    # Velocity bounds, Eq. (32) with the errata's dq_max.
+    vel_lo = (-dq_max - dq) * inv_dt + w
+    vel_hi = (dq_max - dq) * inv_dt - w
+    # Next-step position bounds q(dt) in [q_min, q_max] (gamma = ddq + w).
+    pos3_hi = 2.0 * (q_max - q - dt * dq) * inv_dt * inv_dt
+    pos3_lo = 2.0 * (q_min - q - dt * dq) * inv_dt * inv_dt
+
+    if naive:
+        # Eq. (2); w > 0 tightens each term by the worst-case disturbance.
+        lo = -ddq_max
+        act_lo = ACCELERATION
+        if vel_lo > lo:
+            lo = vel_lo
+            act_lo = VELOCITY
+        if pos3_lo + w > lo:
+            lo = pos3_lo + w
+            act_lo = POSITION
+        hi = ddq_max
+        act_hi = ACCELERATION
+        if vel_hi < hi:
+            hi = vel_hi
+            act_hi = VELOCITY
+        if pos3_hi - w < hi:
+            hi = pos3_hi - w
+            act_hi = POSITION
+        lo = min(lo, ddq_max)
+        hi = max(hi, -ddq_max)
+    elif not viable:
+        # Alg. 4: outside the kernel, decelerate as hard as possible.
+        lo = -ddq_max if (dq >= 0.0 and q >= q_min) or q >= q_max else ddq_max
+        hi = lo
+        act_lo = RECOVERY
+        act_hi = RECOVERY
+    else:
+        # Alg. 1: position bounds over the whole step [0, dt] (errata 1 and 2).
+        g1 = -dq * inv_dt  # the parabola's vertex sits at t = dt
+        den = 2.0 * (q_max - q)
+        if den > 0.0:
+            g2_hi = -dq * dq / den
+        elif dq == 0.0:
+            g2_hi = 0.0
+        else:
+            g2_hi = -math.inf
+        den = 2.0 * (q - q_min)
+        if den > 0.0:
+            g2_lo = dq * dq / den
+        elif dq == 0.0:
+            g2_lo = 0.0
+        else:
+            g2_lo = math.inf
+        if dq >= 0.0:
+            pos_lo = pos3_lo
+            pos_hi = pos3_hi if pos3_hi > g1 else min(g1, g2_hi)
+        else:
+            pos_hi = pos3_hi
+            pos_lo = pos3_lo if pos3_lo < g1 else max(g1, g2_lo)
+        pos_lo += w
+        pos_hi -= w
+
+        # Alg. 2: the next state must stay in the robust kernel (Eq. 33-35).
+        # Roots of dt^2 g^2 + b g + c = 0, i.e. (-b +- sqrt(b^2 - 4 dt^2 c)) / (2 dt^2).
+        inv_2a = 0.5 * inv_dt * inv_dt
+        b = dt * (2.0 * dq + brake * dt)
+        c = dq * dq - 2.0 * brake * (q_max - q - dt * dq)
+        disc = b * b - 4.0 * dt * dt * c
+        via_hi = max(g1, (math.sqrt(disc) - b) * inv_2a) if disc >= 0.0 else g1
+        b = dt * (2.0 * dq - brake * dt)
+        c = dq * dq - 2.0 * brake * (q + dt * dq - q_min)
+        disc = b * b - 4.0 * dt * dt * c
+        via_lo = min(g1, (-b - math.sqrt(disc)) * inv_2a) if disc >= 0.0 else g1
+        via_lo += w
+        via_hi -= w
+
+        # Alg. 3: the tightest of all bounds.
+        lo = -ddq_max
+        act_lo = ACCELERATION
+        if pos_lo > lo:
+            lo = pos_lo
+            act_lo = POSITION
+        if vel_lo > lo:
+            lo = vel_lo
+            act_lo = VELOCITY
+        if via_lo > lo:
+            lo = via_lo
+            act_lo = VIABILITY
+        hi = ddq_max
+        act_hi = ACCELERATION
+        if pos_hi < hi:
+            hi = pos_hi
+            act_hi = POSITION
+        if vel_hi < hi:
+            hi = vel_hi
+            act_hi = VELOCITY
+        if via_hi < hi:
+            hi = via_hi
+            act_hi = VIABILITY
+
+    conflict = lo > hi + CONFLICT_TOL * ddq_max
+    if lo > hi:  # rounding at the kernel's edge, or the naive method's conflicts
+        lo = 0.5 * (lo + hi)
+        hi = lo
+    return lo, hi, act_lo, act_hi, viable, conflict
+
+
+def in_kernel(q, dq, q_min, q_max, dq_max, brake):
+    """Membership of the robust viability kernel, Eq. (9)-(11).
+
+    ``brake = ddq_max - w`` is the worst-case braking capability. The square-root
+    conditions of Eq. (9)-(10) are tested squared (exact for the sign cases).
+    """
+    return (
+        q >= q_min
+        and q <= q_max
+        and abs(dq) <= dq_max
+        and (dq <= 0.0 or dq * dq <= 2.0 * brake * (q_max - q))
+        and (dq >= 0.0 or dq * dq <= 2.0 * brake * (q - q_min))
+    )
+
+
+def bounds_loop(q, dq, params, dt, naive, lo, hi):
+    """Fill ``lo``/``hi`` (m, n) for states ``q``/``dq`` (m, n); count non-finite inputs.
+
+    ``params`` (5, n) stacks q_min, q_max, dq_max, ddq_max and w (fewer arguments
+    make the compiled call cheaper to dispatch).
+    """
+    m, n = q.shape
+    inv_dt = 1.0 / dt
+    bad = 0
+    for i in range(m):
+        for j in range(n):
+            qi = q[i, j]
+            dqi = dq[i, j]
+            if not (math.isfinite(qi) and math.isfinite(dqi)):
+                bad += 1
+                lo[i, j] = math.nan
+                hi[i, j] = math.nan
+                continue
+            r = _joint_bounds(
+                qi,
+                dqi,
+                params[0, j],
+                params[1, j],
+                params[2, j],
+                params[3, j],
+                params[4, j],
+                dt,
+                inv_dt,
+                naive,
+            )
+            lo[i, j] = r[0]
+            hi[i, j] = r[1]
+    return bad
+
+
+def detail_loop(q, dq, params, dt, naive, lo, hi, act_lo, act_hi, viable, conflict):
+    """Like :func:`bounds_loop`, also filling the active codes and the flags."""
+    m, n = q.shape
+    inv_dt = 1.0 / dt
+    bad = 0
+    for i in range(m):
+        for j in range(n):
+            qi = q[i, j]
+            dqi = dq[i, j]
+            if not (math.isfinite(qi) and math.isfinite(dqi)):
+                bad += 1
+                continue
+            r = _joint_bounds(
+                qi,
+                dqi,
+                params[0, j],
+                params[1, j],
+                params[2, j],
+                params[3, j],
+                params[4, j],
+                dt,
+                inv_dt,
+                naive,
+            )
+            lo[i, j] = r[0]
+            hi[i, j] = r[1]
+            act_lo[i, j] = r[2]
+            act_hi[i, j] = r[3]
+            viable[i, j] = r[4]
+            conflict[i, j] = r[5]
+    return bad
+
+
+def viable_loop(q, dq, params, out):
+    """Fill ``out`` (m, n) with kernel membership (Eq. 11) of states ``q``/``dq`` (m, n)."""
+    m, n = q.shape
+    for i in range(m):
+        for j in range(n):
+            brake = params[3, j] - params[4, j]
+            out[i, j] = _in_kernel(
+                q[i, j], dq[i, j], params[0, j], params[1, j], params[2, j], brake
+            )
+
+
+def bounds_loop_parallel(q, dq, params, dt, naive, lo, hi):
+    """:func:`bounds_loop` with the rows spread over threads (large batches)."""
+    m, n = q.shape
+    inv_dt = 1.0 / dt
+    bad = 0
+    for i in _prange(m):
+        for j in range(n):
+            qi = q[i, j]
+            dqi = dq[i, j]
+            if not (math.isfinite(qi) and math.isfinite(dqi)):
+                bad += 1
+                lo[i, j] = math.nan
+                hi[i, j] = math.nan
+                continue
+            r = _joint_bounds(
+                qi,
+                dqi,
+                params[0, j],
+                params[1, j],
+                params[2, j],
+                params[3, j],
+                params[4, j],
+                dt,
+                inv_dt,
+                naive,
+            )
+            lo[i, j] = r[0]
+            hi[i, j] = r[1]
+    return bad
+
+
+_prange = range
+
+try:  # pragma: no cover - exercised through both branches in CI via NUMBA_DISABLE_JIT
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
+
+COMPILED = _numba is not None
+#: The pure-Python functions, always available (reference and fallback).
+py_joint_bounds = joint_bounds
+py_bounds_loop = bounds_loop
+py_detail_loop = detail_loop
+py_viable_loop = viable_loop
+
+py_in_kernel = in_kernel
+
+if COMPILED:
+    _jit = _numba.njit(cache=True, error_model="numpy")
+    _in_kernel = _numba.njit(cache=True, error_model="numpy", inline="always")(in_kernel)
+    in_kernel = _in_kernel
+    _joint_bounds = _numba.njit(cache=True, error_model="numpy", inline="always")(joint_bounds)
+    joint_bounds = _joint_bounds
+    bounds_loop = _jit(bounds_loop)
+    _prange = _numba.prange
+    bounds_loop_parallel = _numba.njit(cache=True, error_model="numpy", parallel=True)(
+        bounds_loop_parallel
+    )
+    detail_loop = _jit(detail_loop)
+    viable_loop = _jit(viable_loop)
+else:  # pragma: no cover
+    _in_kernel = in_kernel
+    _joint_bounds = joint_bounds

@@ -1,0 +1,466 @@
+"""Robust joint acceleration bounds (Zanolli & Del Prete, IROS 2023).
+
+The public functions validate their input and call the per-joint kernel of
+:mod:`safe_joint_env._kernel` (numba-compiled when numba is installed), which is
+the single implementation of every formula.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Literal, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from safe_joint_env import _kernel
+from safe_joint_env.errors import DisturbanceError, SafeJointError, StateError
+from safe_joint_env.limits import JointLimits
+
+__all__ = [
+    "AccBounds",
+    "AccelerationBounds",
+    "BoundsDetail",
+    "Constraint",
+    "Method",
+    "acc_bounds",
+    "acc_bounds_detail",
+    "is_viable",
+    "max_disturbance",
+]
+
+Method = Literal["viability", "naive"]
+METHODS: tuple[str, ...] = ("viability", "naive")
+
+#: Relative slack when comparing ``w_max`` with :func:`max_disturbance` (rounding of
+#: e.g. ``ddq_max / 3`` against ``ddq_max * (1 / 3)``).
+_W_RTOL = 1e-12
+#: Batches with at least this many joint states use the multi-threaded kernel.
+_PARALLEL_MIN = 65_536
+
+
+class Constraint(enum.IntEnum):
+    """Which constraint sets a side of the acceleration box (see :class:`BoundsDetail`)."""
+
+    POSITION = _kernel.POSITION  #: position limit over the whole step, Alg. 1 / Eq. (27)
+    VELOCITY = _kernel.VELOCITY  #: velocity limit at the step's end, Eq. (32)
+    VIABILITY = _kernel.VIABILITY  #: next state in the robust kernel, Alg. 2 / Eq. (33)
+    ACCELERATION = _kernel.ACCELERATION  #: the acceleration limit +-ddq_max
+    RECOVERY = _kernel.RECOVERY  #: state outside the kernel: Alg. 4's braking box
+
+
+class AccBounds(NamedTuple):
+    """Box of admissible commanded accelerations, rad/s^2, same shape as the state.
+
+    Always ``lower <= upper`` elementwise (see :class:`BoundsDetail` for conflicts).
+    """
+
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+
+    def clip(self, acc: ArrayLike) -> NDArray[np.float64]:
+        """Project accelerations (rad/s^2, broadcastable to the box) into the box."""
+        return np.minimum(np.maximum(np.asarray(acc, dtype=np.float64), self.lower), self.upper)
+
+
+class BoundsDetail(NamedTuple):
+    """The box and why it is what it is, all arrays of the state's shape.
+
+    Attributes:
+        lower: Lower bound, rad/s^2.
+        upper: Upper bound, rad/s^2.
+        active_lower: :class:`Constraint` code (int8) of the constraint setting ``lower``.
+        active_upper: :class:`Constraint` code (int8) of the constraint setting ``upper``.
+        viable: The state is in the robust viability kernel (Eq. 11). For
+            ``method="viability"``, ``~viable`` means Alg. 4's recovery box was used.
+        conflict: The raw lower bound exceeded the raw upper bound by more than
+            ``1e-9 * ddq_max`` and the box was collapsed to their midpoint (the naive
+            method's known failure; never observed for viable states with the
+            viability method and ``w_max <= max_disturbance``).
+    """
+
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    active_lower: NDArray[np.int8]
+    active_upper: NDArray[np.int8]
+    viable: NDArray[np.bool_]
+    conflict: NDArray[np.bool_]
+
+
+def _check_limits(limits: object) -> JointLimits:
+    if not isinstance(limits, JointLimits):
+        raise TypeError(f"Expected limits to be a JointLimits, got {type(limits).__name__}")
+    return limits
+
+
+def _check_dt(dt: object) -> float:
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
+        raise TypeError(f"Expected dt to be a float (s), got {type(dt).__name__}")
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise SafeJointError(f"Expected dt to be finite and > 0 (s), got dt={dt}")
+    return dt
+
+
+def max_disturbance(limits: JointLimits, dt: float) -> NDArray[np.float64]:
+    """Largest disturbance bound for which the guarantees hold, per joint (rad/s^2).
+
+    ``min(alpha_1, alpha_2, 1/3) * ddq_max`` with Eq. (23)-(25) (errata 4: the
+    velocity limit in alpha_2's numerator), where
+
+    - ``alpha_1 = (q_r - dt^2 ddq_max) / (q_r + dt^2 ddq_max)``, ``q_r = q_max - q_min``
+      (1 for an infinite position range),
+    - ``alpha_2 = (dq_max - dt ddq_max) / (dt ddq_max)``.
+
+    Up to this bound the discrete-time robust kernel equals the continuous-time one,
+    so every state of :func:`is_viable` has a non-empty box. A negative value means
+    that even the nominal method (``w_max = 0``) has no guarantee: the range or the
+    velocity limit is too small for this ``dt``.
+
+    Args:
+        limits: Joint limits of n joints.
+        dt: Control period, s.
+
+    Returns:
+        Array of shape (n,), rad/s^2.
+
+    Example:
+        >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
+        >>> max_disturbance(lim, 0.1)  # = ddq_max / 3
+        array([3.33333333])
+    """
+    limits = _check_limits(limits)
+    dt = _check_dt(dt)
+    ddq = limits.ddq_max
+    q_r = limits.q_max - limits.q_min
+    k = dt * dt * ddq
+    with np.errstate(invalid="ignore"):
+        alpha_1 = np.where(np.isinf(q_r), 1.0, (q_r - k) / (q_r + k))
+    alpha_2 = (limits.dq_max - dt * ddq) / (dt * ddq)
+    return np.minimum(np.minimum(alpha_1, alpha_2), 1.0 / 3.0) * ddq
+
+
+def _check_w_max(w_max: ArrayLike, limits: JointLimits, dt: float | None) -> NDArray[np.float64]:
+    try:
+        w = np.asarray(w_max, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(
+            f"Expected w_max to be a float or an array of floats, got {w_max!r}"
+        ) from exc
+    n = limits.n
+    if w.ndim > 1 or (w.ndim == 1 and w.shape[0] != n):
+        raise DisturbanceError(f"Expected w_max to be a scalar or of shape ({n},), got {w.shape}")
+    w = np.broadcast_to(w, (n,)).astype(np.float64)
+    for j in range(n):
+        if not np.isfinite(w[j]) or w[j] < 0.0:
+            raise DisturbanceError(
+                f"Expected w_max to be finite and >= 0 (rad/s^2) for {limits.label(j)}, "
+                f"got w_max={w[j]}"
+            )
+    if dt is None:
+        for j in range(n):
+            if w[j] >= limits.ddq_max[j]:
+                raise DisturbanceError(
+                    f"Expected w_max < ddq_max for {limits.label(j)}, "
+                    f"got w_max={w[j]}, ddq_max={limits.ddq_max[j]}"
+                )
+        return w
+    w_adm = max_disturbance(limits, dt)
+    for j in range(n):
+        if w[j] > w_adm[j] + _W_RTOL * limits.ddq_max[j]:
+            raise DisturbanceError(
+                f"w_max={w[j]} rad/s^2 exceeds the admissible maximum "
+                f"max_disturbance={w_adm[j]:.6g} rad/s^2 for {limits.label(j)} at dt={dt} s "
+                "(Eq. 23-25): beyond it the guarantee is void"
+            )
+    return w
+
+
+def _as_state(q: ArrayLike, dq: ArrayLike, n: int) -> tuple[NDArray, NDArray, tuple[int, ...]]:
+    q = np.asarray(q, dtype=np.float64)
+    dq = np.asarray(dq, dtype=np.float64)
+    if q.ndim == 0 or q.shape[-1] != n:
+        raise StateError(f"Expected q to have shape (..., {n}), got {q.shape}")
+    if dq.shape != q.shape:
+        raise StateError(f"Expected dq to have the shape of q {q.shape}, got {dq.shape}")
+    shape = q.shape
+    return (
+        np.ascontiguousarray(q.reshape(-1, n)),
+        np.ascontiguousarray(dq.reshape(-1, n)),
+        shape,
+    )
+
+
+def _raise_non_finite(q: NDArray, dq: NDArray, shape: tuple[int, ...], limits: JointLimits) -> None:
+    for name, arr in (("q", q), ("dq", dq)):
+        bad = np.argwhere(~np.isfinite(arr))
+        if bad.size:
+            row, j = bad[0]
+            idx = tuple(int(i) for i in np.unravel_index(row, shape[:-1]))
+            where = "" if len(shape) == 1 else f" (batch index {idx})"
+            label = limits.label(int(j))
+            raise StateError(f"Expected finite {name} for {label}{where}, got {name}={arr[row, j]}")
+
+
+class AccelerationBounds:
+    """Validated, precomputed acceleration-bound computer for fixed limits, dt and w_max.
+
+    Calling it maps joint states to the box of commanded accelerations that keeps
+    every joint inside its position and velocity limits in continuous time, for
+    ever, for any disturbance ``w`` with ``|w| <= w_max`` held constant over each
+    step (Alg. 3, with Alg. 4 outside the kernel), or Eq. (2) for ``method="naive"``.
+
+    Args:
+        limits: Joint limits of n joints.
+        dt: Control period, s (finite, > 0).
+        w_max: Disturbance bound on the acceleration, rad/s^2, scalar or (n,),
+            ``0 <= w_max <= max_disturbance(limits, dt)``. ``0`` gives the nominal
+            method of Del Prete (RA-L 2018).
+        method: ``"viability"`` (the paper's method) or ``"naive"`` (Eq. 2; a
+            positive ``w_max`` tightens its terms by ``w_max``).
+
+    Raises:
+        TypeError: ``limits`` is not a JointLimits or ``dt`` is not a number.
+        SafeJointError: ``dt`` not finite and > 0, or unknown ``method``.
+        DisturbanceError: ``w_max`` negative, malformed or above ``max_disturbance``.
+
+    Example:
+        >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
+        >>> bounds = AccelerationBounds(lim, dt=0.1, w_max=10 / 3)
+        >>> lo, up = bounds([1.9], [2.0])
+        >>> bool(lo[0] <= up[0] < 0)  # near q_max and moving up: must brake
+        True
+    """
+
+    __slots__ = ("_dt", "_limits", "_method", "_naive", "_params", "_w_max")
+
+    def __init__(
+        self,
+        limits: JointLimits,
+        dt: float,
+        w_max: ArrayLike = 0.0,
+        method: Method = "viability",
+    ) -> None:
+        self._limits = _check_limits(limits)
+        self._dt = _check_dt(dt)
+        if method not in METHODS:
+            raise SafeJointError(f"Expected method to be one of {METHODS}, got {method!r}")
+        self._method = method
+        self._naive = method == "naive"
+        self._w_max = _check_w_max(w_max, limits, self._dt)
+        self._w_max.setflags(write=False)
+        self._params = np.ascontiguousarray(
+            np.stack([limits.q_min, limits.q_max, limits.dq_max, limits.ddq_max, self._w_max])
+        )
+        self._params.setflags(write=False)
+        # Compile (or load from numba's cache) now, not in the first control step.
+        zero = np.zeros((1, limits.n))
+        _kernel.bounds_loop(
+            zero, zero, self._params, self._dt, self._naive, zero.copy(), zero.copy()
+        )
+
+    @property
+    def limits(self) -> JointLimits:
+        """The joint limits."""
+        return self._limits
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return self._dt
+
+    @property
+    def w_max(self) -> NDArray[np.float64]:
+        """Disturbance bound per joint, shape (n,), rad/s^2 (read-only)."""
+        return self._w_max
+
+    @property
+    def method(self) -> str:
+        """``"viability"`` or ``"naive"``."""
+        return self._method
+
+    def __call__(self, q: ArrayLike, dq: ArrayLike) -> AccBounds:
+        """Box of commanded accelerations for states of shape (..., n).
+
+        Args:
+            q: Joint positions, rad, shape (..., n).
+            dq: Joint velocities, rad/s, same shape as ``q``.
+
+        Returns:
+            ``AccBounds(lower, upper)``, each of the state's shape, rad/s^2.
+
+        Raises:
+            StateError: wrong shape or non-finite entry (names the joint and value).
+        """
+        n = self._limits.n
+        q2, dq2, shape = _as_state(q, dq, n)
+        lo = np.empty_like(q2)
+        hi = np.empty_like(q2)
+        loop = _kernel.bounds_loop_parallel if q2.size >= _PARALLEL_MIN else _kernel.bounds_loop
+        if loop(q2, dq2, self._params, self._dt, self._naive, lo, hi):
+            _raise_non_finite(q2, dq2, shape, self._limits)
+        return AccBounds(lo.reshape(shape), hi.reshape(shape))
+
+    def detail(self, q: ArrayLike, dq: ArrayLike) -> BoundsDetail:
+        """The box plus the active constraint per side and the kernel flags.
+
+        Same arguments and errors as :meth:`__call__`; see :class:`BoundsDetail`.
+        """
+        n = self._limits.n
+        q2, dq2, shape = _as_state(q, dq, n)
+        lo = np.empty_like(q2)
+        hi = np.empty_like(q2)
+        act_lo = np.empty(q2.shape, dtype=np.int8)
+        act_hi = np.empty(q2.shape, dtype=np.int8)
+        viable = np.empty(q2.shape, dtype=np.bool_)
+        conflict = np.empty(q2.shape, dtype=np.bool_)
+        if _kernel.detail_loop(
+            q2, dq2, self._params, self._dt, self._naive, lo, hi, act_lo, act_hi, viable, conflict
+        ):
+            _raise_non_finite(q2, dq2, shape, self._limits)
+        return BoundsDetail(*(a.reshape(shape) for a in (lo, hi, act_lo, act_hi, viable, conflict)))
+
+    def is_viable(self, q: ArrayLike, dq: ArrayLike) -> NDArray[np.bool_]:
+        """Membership of the robust kernel for this object's ``w_max`` (see :func:`is_viable`)."""
+        n = self._limits.n
+        q2, dq2, shape = _as_state(q, dq, n)
+        out = np.empty(q2.shape, dtype=np.bool_)
+        _kernel.viable_loop(q2, dq2, self._params, out)
+        return out.reshape(shape)
+
+    def __repr__(self) -> str:
+        return (
+            f"AccelerationBounds(n={self._limits.n}, dt={self._dt}, "
+            f"w_max={np.array2string(self._w_max, precision=4)}, method={self._method!r})"
+        )
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (AccelerationBounds, (self._limits, self._dt, self._w_max, self._method))
+
+
+def _w_key(w_max: ArrayLike) -> object:
+    if isinstance(w_max, (int, float)) and not isinstance(w_max, bool):
+        return float(w_max)
+    try:
+        arr = np.asarray(w_max, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return (arr.shape, arr.tobytes())
+
+
+_CACHE: dict[tuple[object, ...], AccelerationBounds] = {}
+_CACHE_MAX = 64
+
+
+def _get(limits: JointLimits, dt: float, w_max: ArrayLike, method: str) -> AccelerationBounds:
+    """An :class:`AccelerationBounds` for these arguments, reused across calls."""
+    key_w = _w_key(w_max)
+    if not isinstance(dt, (float, int, np.floating)) or isinstance(dt, bool):
+        return AccelerationBounds(limits, dt, w_max, method)  # raises the TypeError
+    try:
+        key = (limits, float(dt), key_w, method)
+        hit = _CACHE.get(key)
+    except TypeError:  # unhashable or non-numeric: let the constructor raise
+        return AccelerationBounds(limits, dt, w_max, method)  # type: ignore[arg-type]
+    if hit is not None and key_w is not None:
+        return hit
+    obj = AccelerationBounds(limits, dt, w_max, method)  # type: ignore[arg-type]
+    if key_w is not None:
+        if len(_CACHE) >= _CACHE_MAX:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = obj
+    return obj
+
+
+def acc_bounds(
+    q: ArrayLike,
+    dq: ArrayLike,
+    limits: JointLimits,
+    dt: float,
+    w_max: ArrayLike = 0.0,
+    method: Method = "viability",
+) -> AccBounds:
+    """Box of commanded joint accelerations that keeps the joints safe (Alg. 3-4).
+
+    Functional form of :class:`AccelerationBounds` (which it builds once per
+    distinct ``(limits, dt, w_max, method)`` and reuses).
+
+    Args:
+        q: Joint positions, rad, shape (..., n).
+        dq: Joint velocities, rad/s, same shape.
+        limits: Joint limits of n joints.
+        dt: Control period, s.
+        w_max: Disturbance bound, rad/s^2, scalar or (n,), at most
+            :func:`max_disturbance`. ``0`` is the nominal method.
+        method: ``"viability"`` (Alg. 3 + Alg. 4) or ``"naive"`` (Eq. 2).
+
+    Returns:
+        ``AccBounds(lower, upper)`` of the state's shape, rad/s^2.
+
+    Raises:
+        StateError: bad state shape or non-finite state.
+        DisturbanceError: bad ``w_max`` or ``w_max > max_disturbance(limits, dt)``.
+        SafeJointError: bad ``dt`` or ``method``.
+
+    Example:
+        >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
+        >>> lower, upper = acc_bounds([0.0], [0.0], lim, dt=0.1)
+        >>> lower, upper
+        (array([-10.]), array([10.]))
+    """
+    return _get(limits, dt, w_max, method)(q, dq)
+
+
+def acc_bounds_detail(
+    q: ArrayLike,
+    dq: ArrayLike,
+    limits: JointLimits,
+    dt: float,
+    w_max: ArrayLike = 0.0,
+    method: Method = "viability",
+) -> BoundsDetail:
+    """Like :func:`acc_bounds`, plus the active constraint of each side and the flags.
+
+    Example:
+        >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
+        >>> d = acc_bounds_detail([0.0], [4.9], lim, dt=0.1)
+        >>> Constraint(int(d.active_upper[0])).name
+        'VELOCITY'
+    """
+    return _get(limits, dt, w_max, method).detail(q, dq)
+
+
+def is_viable(
+    q: ArrayLike, dq: ArrayLike, limits: JointLimits, w_max: ArrayLike = 0.0
+) -> NDArray[np.bool_]:
+    """Membership of the robust viability kernel, Eq. (9)-(11).
+
+    A state is viable when it is feasible (``q_min <= q <= q_max``,
+    ``|dq| <= dq_max``) and can still stop before a position limit when braking
+    with ``ddq_max - w_max`` (the worst case under disturbance):
+    ``-sqrt(2 (ddq_max - w_max) (q - q_min)) <= dq <= sqrt(2 (ddq_max - w_max) (q_max - q))``.
+
+    Args:
+        q: Joint positions, rad, shape (..., n).
+        dq: Joint velocities, rad/s, same shape.
+        limits: Joint limits of n joints.
+        w_max: Disturbance bound, rad/s^2, scalar or (n,), ``0 <= w_max < ddq_max``.
+
+    Returns:
+        Boolean array of the state's shape.
+
+    Example:
+        >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
+        >>> is_viable([[1.9], [1.9]], [[1.0], [2.0]], lim)
+        array([[ True],
+               [False]])
+    """
+    limits = _check_limits(limits)
+    w = _check_w_max(w_max, limits, None)
+    q2, dq2, shape = _as_state(q, dq, limits.n)
+    if not (np.isfinite(q2).all() and np.isfinite(dq2).all()):
+        _raise_non_finite(q2, dq2, shape, limits)
+    params = np.stack([limits.q_min, limits.q_max, limits.dq_max, limits.ddq_max, w])
+    out = np.empty(q2.shape, dtype=np.bool_)
+    _kernel.viable_loop(q2, dq2, params, out)
+    return out.reshape(shape)

@@ -1,0 +1,262 @@
+import pickle
+
+import numpy as np
+import pytest
+
+from safe_joint_env import (
+    AccBounds,
+    AccelerationBounds,
+    Constraint,
+    DisturbanceError,
+    JointLimits,
+    SafeJointError,
+    StateError,
+    _kernel,
+    acc_bounds,
+    acc_bounds_detail,
+    is_viable,
+    max_disturbance,
+)
+from tests.core.cases import BAXTER, CONTINUOUS, PANDA, SINGLE
+from tests.oracle import sample_viable
+
+
+def test_returns_named_tuple_of_state_shape():
+    mid = 0.5 * (PANDA.q_min + PANDA.q_max)
+    out = acc_bounds(mid, np.zeros(7), PANDA, 0.1)
+    assert isinstance(out, AccBounds)
+    assert out.lower.shape == (7,) and out.upper.shape == (7,)
+    np.testing.assert_array_equal(out.upper, PANDA.ddq_max)  # far from every limit
+    lower, _upper = out
+    np.testing.assert_array_equal(lower, -PANDA.ddq_max)
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (5,), (2, 3), (4, 1, 2)])
+def test_batch_shapes_kept_and_equal_per_joint_scalar_calls(batch):
+    rng = np.random.default_rng(0)
+    w = 0.5 * max_disturbance(BAXTER, 0.05)
+    q = rng.uniform(BAXTER.q_min, BAXTER.q_max, (*batch, 7))
+    dq = rng.uniform(-BAXTER.dq_max, BAXTER.dq_max, (*batch, 7))
+    lo, hi = acc_bounds(q, dq, BAXTER, 0.05, w)
+    assert lo.shape == q.shape == hi.shape
+    flat_q, flat_dq = q.reshape(-1, 7), dq.reshape(-1, 7)
+    for i in range(flat_q.shape[0]):
+        for j in range(7):
+            one = BAXTER.select([j])
+            l1, h1 = acc_bounds([flat_q[i, j]], [flat_dq[i, j]], one, 0.05, w[j])
+            assert l1[0] == lo.reshape(-1, 7)[i, j] and h1[0] == hi.reshape(-1, 7)[i, j]
+
+
+def test_large_batch_parallel_path_equals_serial():
+    rng = np.random.default_rng(1)
+    q, dq = sample_viable(rng, PANDA, 0.0, 20_000)
+    bounds = AccelerationBounds(PANDA, 0.1)
+    big = bounds(q, dq)  # 140k joint states: the multi-threaded kernel
+    lo = np.empty_like(q)
+    hi = np.empty_like(q)
+    _kernel.bounds_loop(q, dq, bounds._params, 0.1, False, lo, hi)
+    np.testing.assert_array_equal(big.lower, lo)
+    np.testing.assert_array_equal(big.upper, hi)
+
+
+def test_compiled_kernel_equals_pure_python_reference():
+    rng = np.random.default_rng(2)
+    qr = PANDA.q_max - PANDA.q_min
+    q = rng.uniform(PANDA.q_min - 0.1 * qr, PANDA.q_max + 0.1 * qr, (300, 7))
+    dq = rng.uniform(-1.2 * PANDA.dq_max, 1.2 * PANDA.dq_max, (300, 7))
+    w = max_disturbance(PANDA, 0.1)
+    for method in ("viability", "naive"):
+        d = acc_bounds_detail(q, dq, PANDA, 0.1, w, method)
+        for i in range(0, 300, 7):
+            for j in range(7):
+                ref = _kernel.py_joint_bounds(
+                    q[i, j], dq[i, j], PANDA.q_min[j], PANDA.q_max[j], PANDA.dq_max[j],
+                    PANDA.ddq_max[j], w[j], 0.1, 10.0, method == "naive",
+                )  # fmt: skip
+                got = (d.lower[i, j], d.upper[i, j], d.active_lower[i, j], d.active_upper[i, j],
+                       d.viable[i, j], d.conflict[i, j])  # fmt: skip
+                assert got[:2] == pytest.approx(ref[:2], rel=1e-13, abs=1e-13)
+                assert tuple(int(x) for x in got[2:]) == tuple(int(x) for x in ref[2:])
+
+
+def test_object_form_equals_functional_and_pickles():
+    rng = np.random.default_rng(3)
+    q, dq = sample_viable(rng, PANDA, 1.0, 50)
+    obj = AccelerationBounds(PANDA, 0.1, w_max=1.0)
+    a = obj(q, dq)
+    b = acc_bounds(q, dq, PANDA, 0.1, 1.0)
+    np.testing.assert_array_equal(a.lower, b.lower)
+    np.testing.assert_array_equal(a.upper, b.upper)
+    c = pickle.loads(pickle.dumps(obj))(q, dq)
+    np.testing.assert_array_equal(a.upper, c.upper)
+    assert obj.method == "viability" and obj.dt == 0.1 and obj.w_max.shape == (7,)
+    assert "AccelerationBounds(n=7" in repr(obj)
+
+
+def test_detail_matches_call_and_codes():
+    rng = np.random.default_rng(4)
+    q, dq = sample_viable(rng, SINGLE, 0.0, 1000)
+    d = acc_bounds_detail(q, dq, SINGLE, 0.1)
+    lo, hi = acc_bounds(q, dq, SINGLE, 0.1)
+    np.testing.assert_array_equal(d.lower, lo)
+    np.testing.assert_array_equal(d.upper, hi)
+    assert d.viable.all() and not d.conflict.any()
+    assert set(np.unique(d.active_upper)) <= {int(c) for c in Constraint}
+    # Far from everything the acceleration limit is active, near the top the position/viability.
+    far = acc_bounds_detail([0.0], [0.0], SINGLE, 0.1)
+    assert far.active_upper[0] == Constraint.ACCELERATION
+    fast = acc_bounds_detail([0.0], [4.9], SINGLE, 0.1)
+    assert fast.active_upper[0] == Constraint.VELOCITY
+    top = acc_bounds_detail([2.0], [0.0], SINGLE, 0.1)
+    assert top.active_upper[0] in (Constraint.POSITION, Constraint.VIABILITY)
+    assert top.upper[0] == pytest.approx(0.0, abs=1e-12)
+    out = acc_bounds_detail([2.1], [0.0], SINGLE, 0.1)
+    assert not out.viable[0] and out.active_upper[0] == Constraint.RECOVERY
+    assert out.lower[0] == out.upper[0] == -10.0
+
+
+def test_recovery_box_is_alg4():
+    lo, hi = acc_bounds(
+        [[2.5], [1.0], [-2.5], [-1.0], [-2.5]], [[0.0], [6.0], [0.0], [-6.0], [1.0]], SINGLE, 0.1
+    )
+    np.testing.assert_array_equal(lo[:, 0], [-10, -10, 10, 10, 10])
+    np.testing.assert_array_equal(hi, lo)
+
+
+def test_continuous_joints_have_no_position_constraint():
+    _, hi = acc_bounds([[1e6, 1e6, 0.0]], [[2.9, 2.9, 0.0]], CONTINUOUS, 0.05)
+    assert hi[0, 0] == pytest.approx((3.0 - 2.9) / 0.05)  # only the velocity limit
+    assert is_viable([[1e6, 1e6, 0.0]], [[2.9, 2.9, 0.0]], CONTINUOUS).all()
+
+
+def test_naive_is_eq2_clipped():
+    lo, hi = acc_bounds([1.9], [2.0], SINGLE, 0.1, method="naive")
+    # Eq. (2): upper = min(10, (5-2)/0.1, 2(2-1.9-0.2)/0.01) = -20, clipped to >= -10.
+    assert hi[0] == -10.0
+    assert lo[0] == pytest.approx(max(-10.0, (-5 - 2) / 0.1, 2 * (-2 - 1.9 - 0.2) / 0.01))
+    lo, hi = acc_bounds([0.0], [0.0], SINGLE, 0.1, method="naive")
+    assert (lo[0], hi[0]) == (-10.0, 10.0)
+
+
+def test_is_viable_batch_and_w():
+    q = np.array([[1.9], [1.9], [0.0]])
+    dq = np.array([[1.4], [1.0], [5.1]])
+    # Nominal: sqrt(2 * 10 * 0.1) = 1.41 rad/s is the fastest viable speed at q = 1.9.
+    np.testing.assert_array_equal(is_viable(q, dq, SINGLE)[:, 0], [True, True, False])
+    # Robust: sqrt(2 * (10 - 10/3) * 0.1) = 1.15 rad/s once w is accounted for.
+    np.testing.assert_array_equal(is_viable(q, dq, SINGLE, 10 / 3)[:, 0], [False, True, False])
+
+
+def test_max_disturbance_values():
+    np.testing.assert_allclose(max_disturbance(SINGLE, 0.1), [10 / 3])
+    # alpha_2 = (dq_max - dt ddq_max) / (dt ddq_max), errata 4: Panda joint 6 at dt=0.1: 0.305.
+    np.testing.assert_allclose(max_disturbance(PANDA, 0.1)[5] / 20.0, (2.61 - 2.0) / 2.0)
+    # alpha_1 with a short range: (0.1 - 0.01*10) / (0.1 + 0.1) = 0 for q_r = 0.1 at dt=0.1.
+    tight = JointLimits(0.0, 0.1, 5.0, 10.0)
+    np.testing.assert_allclose(max_disturbance(tight, 0.1), [0.0], atol=1e-15)
+    np.testing.assert_allclose(max_disturbance(CONTINUOUS, 0.05)[0], 10 / 3)  # alpha_1 -> 1
+    assert max_disturbance(JointLimits(-1, 1, 0.5, 10), 0.1)[0] < 0  # dq_max < dt ddq_max
+
+
+# --------------------------------------------------------------------- errors
+@pytest.mark.parametrize("dt", [0.0, -0.1, np.nan, np.inf])
+def test_bad_dt(dt):
+    with pytest.raises(SafeJointError, match=r"Expected dt to be finite and > 0 \(s\), got dt="):
+        acc_bounds([0.0], [0.0], SINGLE, dt)
+
+
+def test_dt_type():
+    with pytest.raises(TypeError, match="Expected dt to be a float"):
+        acc_bounds([0.0], [0.0], SINGLE, "0.1")  # type: ignore[arg-type]
+
+
+def test_limits_type():
+    with pytest.raises(TypeError, match="Expected limits to be a JointLimits, got dict"):
+        acc_bounds([0.0], [0.0], {"q_min": 0}, 0.1)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("q", "dq", "match"),
+    [
+        (np.zeros(6), np.zeros(6), r"Expected q to have shape \(\.\.\., 7\), got \(6,\)"),
+        (
+            np.zeros((3, 6)),
+            np.zeros((3, 6)),
+            r"Expected q to have shape \(\.\.\., 7\), got \(3, 6\)",
+        ),
+        (0.0, 0.0, r"Expected q to have shape \(\.\.\., 7\), got \(\)"),
+        (np.zeros(7), np.zeros((2, 7)), r"Expected dq to have the shape of q \(7,\), got \(2, 7\)"),
+    ],
+)
+def test_bad_state_shape(q, dq, match):
+    with pytest.raises(StateError, match=match):
+        acc_bounds(q, dq, PANDA, 0.1)
+
+
+def test_non_finite_state_names_joint_and_value():
+    q = np.zeros((2, 7))
+    q[1, 3] = np.nan
+    with pytest.raises(
+        StateError,
+        match=r"Expected finite q for joint 3 \('panda_joint4'\) \(batch index \(1,\)\), got q=nan",
+    ):
+        acc_bounds(q, np.zeros((2, 7)), PANDA, 0.1)
+    dq = np.zeros(7)
+    dq[6] = np.inf
+    with pytest.raises(StateError, match=r"finite dq for joint 6 \('panda_joint7'\), got dq=inf"):
+        acc_bounds(np.zeros(7), dq, PANDA, 0.1)
+    with pytest.raises(StateError, match="finite q"):
+        is_viable(np.full(7, np.nan), np.zeros(7), PANDA)
+    with pytest.raises(StateError, match="finite dq"):
+        acc_bounds_detail(np.zeros(7), dq, PANDA, 0.1)
+
+
+def test_negative_w_max():
+    with pytest.raises(
+        DisturbanceError,
+        match=r"w_max to be finite and >= 0 \(rad/s\^2\) for joint 0, got w_max=-1.0",
+    ):
+        acc_bounds([0.0], [0.0], SINGLE, 0.1, w_max=-1.0)
+    with pytest.raises(DisturbanceError, match=r"got w_max=nan"):
+        acc_bounds([0.0], [0.0], SINGLE, 0.1, w_max=np.nan)
+
+
+def test_w_max_shape():
+    with pytest.raises(
+        DisturbanceError, match=r"Expected w_max to be a scalar or of shape \(7,\), got \(3,\)"
+    ):
+        acc_bounds(np.zeros(7), np.zeros(7), PANDA, 0.1, w_max=[0.0, 0.0, 0.0])
+
+
+def test_w_max_above_admissible_names_joint_and_maximum():
+    w = 0.9 * max_disturbance(PANDA, 0.1)
+    w[5] = 0.32 * 20.0  # alpha 0.32 > 0.305 for joint 6
+    with pytest.raises(
+        DisturbanceError,
+        match=r"w_max=6.4 rad/s\^2 exceeds the admissible maximum max_disturbance=6.1 rad/s\^2 for joint 5 \('panda_joint6'\) at dt=0.1 s",
+    ):
+        acc_bounds(np.zeros(7), np.zeros(7), PANDA, 0.1, w)
+
+
+def test_w_max_exactly_at_bound_is_accepted():
+    acc_bounds([0.0], [0.0], SINGLE, 0.1, w_max=10.0 / 3.0)  # paper: alpha = 1/3
+
+
+def test_is_viable_w_bound():
+    with pytest.raises(
+        DisturbanceError, match=r"w_max < ddq_max for joint 0, got w_max=10.0, ddq_max=10.0"
+    ):
+        is_viable([0.0], [0.0], SINGLE, w_max=10.0)
+
+
+def test_bad_method():
+    with pytest.raises(
+        SafeJointError, match=r"method to be one of \('viability', 'naive'\), got 'robust'"
+    ):
+        acc_bounds([0.0], [0.0], SINGLE, 0.1, method="robust")  # type: ignore[arg-type]
+
+
+def test_clip_helper():
+    box = acc_bounds([1.9], [1.0], SINGLE, 0.1)
+    assert box.clip([100.0])[0] == box.upper[0]
+    assert box.clip([-100.0])[0] == box.lower[0]
