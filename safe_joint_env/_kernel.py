@@ -14,6 +14,7 @@ Robot Manipulators", IROS 2023, with the corrections listed in the README
 from __future__ import annotations
 
 import math
+import types
 
 # Codes of the constraint that sets a bound (mirrored by bounds.Constraint).
 POSITION = 0
@@ -78,27 +79,31 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
         act_hi = RECOVERY
     else:
         # Alg. 1: position bounds over the whole step [0, dt] (errata 1 and 2).
-        g1 = -dq * inv_dt  # the parabola's vertex sits at t = dt
-        den = 2.0 * (q_max - q)
-        if den > 0.0:
-            g2_hi = -dq * dq / den
-        elif dq == 0.0:
-            g2_hi = 0.0
-        else:
-            g2_hi = -math.inf
-        den = 2.0 * (q - q_min)
-        if den > 0.0:
-            g2_lo = dq * dq / den
-        elif dq == 0.0:
-            g2_lo = 0.0
-        else:
-            g2_lo = math.inf
+        # Moving up, the upper limit binds either at t = dt (pos3_hi) or, when the
+        # step's end is past the vertex (gamma < g1), at the vertex: gamma <= g2.
+        g1 = -dq * inv_dt  # gamma that puts the parabola's vertex at t = dt
         if dq >= 0.0:
             pos_lo = pos3_lo
-            pos_hi = pos3_hi if pos3_hi > g1 else min(g1, g2_hi)
+            if pos3_hi > g1:
+                pos_hi = pos3_hi
+            else:
+                den = 2.0 * (q_max - q)  # errata 2: guard q == q_max
+                if den > 0.0:
+                    g2 = -dq * dq / den
+                else:
+                    g2 = 0.0 if dq == 0.0 else -math.inf
+                pos_hi = min(g1, g2)
         else:
             pos_hi = pos3_hi
-            pos_lo = pos3_lo if pos3_lo < g1 else max(g1, g2_lo)
+            if pos3_lo < g1:
+                pos_lo = pos3_lo
+            else:
+                den = 2.0 * (q - q_min)
+                if den > 0.0:
+                    g2 = dq * dq / den
+                else:
+                    g2 = 0.0 if dq == 0.0 else math.inf
+                pos_lo = max(g1, g2)
         pos_lo += w
         pos_hi -= w
 
@@ -280,13 +285,19 @@ except ImportError:  # pragma: no cover
     _numba = None
 
 COMPILED = _numba is not None
-#: The pure-Python functions, always available (reference and fallback).
-py_joint_bounds = joint_bounds
-py_bounds_loop = bounds_loop
-py_detail_loop = detail_loop
-py_viable_loop = viable_loop
 
+
+def _pure(fn, **bindings):
+    """A copy of ``fn`` whose globals resolve the helpers to their pure-Python versions."""
+    return types.FunctionType(fn.__code__, {**globals(), **bindings}, fn.__name__)
+
+
+#: Pure-Python versions, always available (reference, baseline and fallback).
 py_in_kernel = in_kernel
+py_joint_bounds = _pure(joint_bounds, _in_kernel=in_kernel)
+py_bounds_loop = _pure(bounds_loop, _joint_bounds=py_joint_bounds)
+py_detail_loop = _pure(detail_loop, _joint_bounds=py_joint_bounds)
+py_viable_loop = _pure(viable_loop, _in_kernel=in_kernel)
 
 if COMPILED:
     _jit = _numba.njit(cache=True, error_model="numpy")

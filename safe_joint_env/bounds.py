@@ -202,6 +202,17 @@ def _raise_non_finite(q: NDArray, dq: NDArray, shape: tuple[int, ...], limits: J
             raise StateError(f"Expected finite {name} for {label}{where}, got {name}={arr[row, j]}")
 
 
+def _check_out(arr: object, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
+    if not isinstance(arr, np.ndarray):
+        raise TypeError(f"Expected out {name} to be a numpy array, got {type(arr).__name__}")
+    if arr.shape != shape or arr.dtype != np.float64 or not arr.flags.c_contiguous:
+        raise ValueError(
+            f"Expected out {name} to be a C-contiguous float64 array of shape {shape}, "
+            f"got {arr.dtype} {arr.shape}"
+        )
+    return arr
+
+
 class AccelerationBounds:
     """Validated, precomputed acceleration-bound computer for fixed limits, dt and w_max.
 
@@ -279,26 +290,43 @@ class AccelerationBounds:
         """``"viability"`` or ``"naive"``."""
         return self._method
 
-    def __call__(self, q: ArrayLike, dq: ArrayLike) -> AccBounds:
+    def __call__(
+        self,
+        q: ArrayLike,
+        dq: ArrayLike,
+        out: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    ) -> AccBounds:
         """Box of commanded accelerations for states of shape (..., n).
 
         Args:
             q: Joint positions, rad, shape (..., n).
             dq: Joint velocities, rad/s, same shape as ``q``.
+            out: Optional ``(lower, upper)`` float64 C-contiguous arrays of the
+                state's shape to write into (saves allocating large batches).
 
         Returns:
             ``AccBounds(lower, upper)``, each of the state's shape, rad/s^2.
 
         Raises:
             StateError: wrong shape or non-finite entry (names the joint and value).
+            ValueError: ``out`` arrays of the wrong shape, dtype or layout.
         """
         n = self._limits.n
         q2, dq2, shape = _as_state(q, dq, n)
-        lo = np.empty_like(q2)
-        hi = np.empty_like(q2)
+        if out is None:
+            lo = np.empty_like(q2)
+            hi = np.empty_like(q2)
+        else:
+            lo, hi = (
+                _check_out(a, shape, name) for a, name in zip(out, ("lower", "upper"), strict=True)
+            )
+            lo = lo.reshape(q2.shape)
+            hi = hi.reshape(q2.shape)
         loop = _kernel.bounds_loop_parallel if q2.size >= _PARALLEL_MIN else _kernel.bounds_loop
         if loop(q2, dq2, self._params, self._dt, self._naive, lo, hi):
             _raise_non_finite(q2, dq2, shape, self._limits)
+        if out is not None:
+            return AccBounds(out[0], out[1])
         return AccBounds(lo.reshape(shape), hi.reshape(shape))
 
     def detail(self, q: ArrayLike, dq: ArrayLike) -> BoundsDetail:

@@ -35,13 +35,15 @@ def main(argv: list[str] | None = None) -> int:
         "max vel. excess [rad/s]",
     )
     print("Continuous-time limit violations, disturbance bound w_max = ddq_max/3 (Baxter 0.33)")
-    print(" | ".join(head))
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
     for test, method, s in rows:
         print(
-            f"{test} | {method} | {s['steps']} | {s['position_violation_steps']} | "
+            f"| {test} | {method} | {s['steps']} | {s['position_violation_steps']} | "
             f"{s['velocity_violation_steps']} | {s['max_position_excess']:.3g} | "
-            f"{s['max_velocity_excess']:.3g}"
+            f"{s['max_velocity_excess']:.3g} |"
         )
+    print("(a step counts as violating when the excess is above 1e-9, i.e. beyond rounding)")
     return 0
 
 

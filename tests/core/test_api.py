@@ -260,3 +260,28 @@ def test_clip_helper():
     box = acc_bounds([1.9], [1.0], SINGLE, 0.1)
     assert box.clip([100.0])[0] == box.upper[0]
     assert box.clip([-100.0])[0] == box.lower[0]
+
+
+def test_out_buffers_are_filled_and_validated():
+    bounds = AccelerationBounds(PANDA, 0.1)
+    q = np.tile(0.5 * (PANDA.q_min + PANDA.q_max), (3, 1))
+    lo, hi = np.empty((3, 7)), np.empty((3, 7))
+    res = bounds(q, np.zeros((3, 7)), out=(lo, hi))
+    assert res.lower is lo and res.upper is hi
+    np.testing.assert_array_equal(hi, np.tile(PANDA.ddq_max, (3, 1)))
+    with pytest.raises(
+        ValueError,
+        match=r"out lower to be a C-contiguous float64 array of shape \(3, 7\), got float32",
+    ):
+        bounds(q, np.zeros((3, 7)), out=(np.empty((3, 7), np.float32), hi))
+    with pytest.raises(TypeError, match="out upper to be a numpy array, got list"):
+        bounds(q, np.zeros((3, 7)), out=(lo, [0.0]))
+
+
+def test_input_arrays_are_not_modified():
+    q = np.array([1.9])
+    dq = np.array([2.0])
+    q0, dq0 = q.copy(), dq.copy()
+    acc_bounds(q, dq, SINGLE, 0.1)
+    np.testing.assert_array_equal(q, q0)
+    np.testing.assert_array_equal(dq, dq0)
