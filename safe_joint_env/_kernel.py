@@ -246,6 +246,33 @@ def viable_loop(q, dq, params, out):
             )
 
 
+def zoh_loop(q, dq, acc, dt, q1, dq1, q_lo, q_hi, dq_abs):
+    """Exact zero-order-hold step of the double integrator, with its extremes (1-D arrays).
+
+    ``q1``/``dq1`` get the state after ``dt`` under constant ``acc`` (Eq. 4);
+    ``q_lo``/``q_hi`` the position range over [0, dt] (the parabola's vertex counts
+    when it falls inside the step); ``dq_abs`` the peak |velocity| (at an end).
+    """
+    half_dt2 = 0.5 * dt * dt
+    for i in range(q.shape[0]):
+        qi = q[i]
+        vi = dq[i]
+        ai = acc[i]
+        qe = qi + dt * vi + half_dt2 * ai
+        ve = vi + dt * ai
+        lo = min(qi, qe)
+        hi = max(qi, qe)
+        if vi * ai < 0.0 and abs(vi) < dt * abs(ai):  # vertex t* = -v/a inside (0, dt)
+            qv = qi - 0.5 * vi * vi / ai
+            lo = min(lo, qv)
+            hi = max(hi, qv)
+        q1[i] = qe
+        dq1[i] = ve
+        q_lo[i] = lo
+        q_hi[i] = hi
+        dq_abs[i] = max(abs(vi), abs(ve))
+
+
 def bounds_loop_parallel(q, dq, params, dt, naive, lo, hi):
     """:func:`bounds_loop` with the rows spread over threads (large batches)."""
     m, n = q.shape
@@ -298,6 +325,7 @@ py_joint_bounds = _pure(joint_bounds, _in_kernel=in_kernel)
 py_bounds_loop = _pure(bounds_loop, _joint_bounds=py_joint_bounds)
 py_detail_loop = _pure(detail_loop, _joint_bounds=py_joint_bounds)
 py_viable_loop = _pure(viable_loop, _in_kernel=in_kernel)
+py_zoh_loop = zoh_loop
 
 if COMPILED:
     _jit = _numba.njit(cache=True, error_model="numpy")
@@ -312,6 +340,7 @@ if COMPILED:
     )
     detail_loop = _jit(detail_loop)
     viable_loop = _jit(viable_loop)
+    zoh_loop = _jit(zoh_loop)
 else:  # pragma: no cover
     _in_kernel = in_kernel
     _joint_bounds = joint_bounds

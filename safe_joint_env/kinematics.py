@@ -11,7 +11,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["StepExtremes", "integrate", "step_extremes"]
+from safe_joint_env import _kernel
+
+__all__ = ["StepExtremes", "integrate", "step_extremes", "zoh_step"]
 
 
 class StepExtremes(NamedTuple):
@@ -26,6 +28,19 @@ class StepExtremes(NamedTuple):
     q_min: NDArray[np.float64]
     q_max: NDArray[np.float64]
     dq_abs_max: NDArray[np.float64]
+
+
+def _zoh(q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float) -> tuple[NDArray, ...]:
+    q, dq, acc = np.broadcast_arrays(
+        np.asarray(q, dtype=np.float64),
+        np.asarray(dq, dtype=np.float64),
+        np.asarray(acc, dtype=np.float64),
+    )
+    shape = q.shape
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in (q, dq, acc)]
+    outs = [np.empty(flat[0].shape) for _ in range(5)]
+    _kernel.zoh_loop(*flat, float(dt), *outs)
+    return tuple(o.reshape(shape) for o in outs)
 
 
 def integrate(
@@ -47,10 +62,8 @@ def integrate(
         >>> q1, dq1
         (array([0.75]), array([2.]))
     """
-    q = np.asarray(q, dtype=np.float64)
-    dq = np.asarray(dq, dtype=np.float64)
-    acc = np.asarray(acc, dtype=np.float64)
-    return q + dt * dq + (0.5 * dt * dt) * acc, dq + dt * acc
+    q1, dq1, *_ = _zoh(q, dq, acc, dt)
+    return q1, dq1
 
 
 def step_extremes(q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float) -> StepExtremes:
@@ -64,17 +77,13 @@ def step_extremes(q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float) -> Ste
         >>> ext.q_max, ext.q_min, ext.dq_abs_max
         (array([0.05]), array([-0.0625]), array([1.5]))
     """
-    q = np.asarray(q, dtype=np.float64)
-    dq = np.asarray(dq, dtype=np.float64)
-    acc = np.asarray(acc, dtype=np.float64)
-    q1, dq1 = integrate(q, dq, acc, dt)
-    lo = np.minimum(q, q1)
-    hi = np.maximum(q, q1)
-    turning = dq * acc < 0.0  # velocity sign changes if the vertex comes before dt
-    safe_acc = np.where(turning, acc, 1.0)
-    t_star = np.where(turning, -dq / safe_acc, 0.0)
-    inside = turning & (t_star < dt)
-    q_star = q - 0.5 * dq * dq / safe_acc
-    lo = np.where(inside, np.minimum(lo, q_star), lo)
-    hi = np.where(inside, np.maximum(hi, q_star), hi)
-    return StepExtremes(lo, hi, np.maximum(np.abs(dq), np.abs(dq1)))
+    _, _, lo, hi, vmax = _zoh(q, dq, acc, dt)
+    return StepExtremes(lo, hi, vmax)
+
+
+def zoh_step(
+    q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], StepExtremes]:
+    """:func:`integrate` and :func:`step_extremes` in one pass: ``(q_next, dq_next, extremes)``."""
+    q1, dq1, lo, hi, vmax = _zoh(q, dq, acc, dt)
+    return q1, dq1, StepExtremes(lo, hi, vmax)

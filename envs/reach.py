@@ -1,0 +1,504 @@
+"""Reaching task with joint-acceleration actions for any MuJoCo (MJCF or URDF) robot."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+from numpy.typing import ArrayLike, NDArray
+
+from envs.models import load_spec
+from safe_joint_env import JointLimits, _kernel, is_viable, max_disturbance
+
+__all__ = ["Dynamics", "ModelError", "ReachEnv"]
+
+Dynamics = Literal["kinematic", "torque"]
+DYNAMICS: tuple[str, ...] = ("kinematic", "torque")
+
+DEFAULT_CAMERA = {"distance": 2.2, "elevation": -45.0, "azimuth": 90.0, "lookat": np.zeros(3)}
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelError:
+    """Errors of the controller's model in ``dynamics="torque"`` (a real disturbance).
+
+    The inverse dynamics that turn commanded accelerations into torques use a copy of
+    the simulated model with every body's mass and rotational inertia scaled.
+
+    Attributes:
+        mass_scale: Factor on ``body_mass`` of the controller's model (1 = exact).
+        inertia_scale: Factor on ``body_inertia`` of the controller's model.
+    """
+
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in ("mass_scale", "inertia_scale"):
+            v = getattr(self, f)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"Expected ModelError.{f} to be finite and > 0, got {v}")
+
+
+class ReachEnv(MujocoEnv):
+    """Reach a target with the end effector by commanding joint accelerations.
+
+    The action is the commanded joint acceleration divided by ``ddq_max``:
+    ``action_space = Box(-1, 1, (n,), float32)``. The value given to :meth:`step`
+    is applied as is (no clipping; shields and disturbances are wrappers), so a
+    value past +-1 commands more than ``ddq_max``. The simulator has no end stops:
+    joint limits are not enforced by MuJoCo, only measured (see ``info``).
+
+    Dynamics:
+        ``"kinematic"`` (default): exact zero-order hold of the double integrator
+        per control step (Eq. 4), written to qpos/qvel; MuJoCo computes kinematics
+        (``mj_kinematics``) and renders. The paper's model exactly.
+        ``"torque"``: at each physics substep, inverse dynamics (``mj_inverse``) of
+        the controller's model (optionally perturbed by ``model_error``) turns the
+        commanded acceleration into joint forces, applied to the true model and
+        integrated by ``mj_step`` (Euler with ``mjDSBL_EULERDAMP``, contacts off).
+
+    Observation (float64): ``[q (n), dq (n), ee_pos (3), target_pos (3), target - ee (3)]``
+    in rad, rad/s and m.
+
+    Reward: ``reward_dist + reward_ctrl + reward_success`` with
+    ``reward_dist = -||target - ee||`` (m), ``reward_ctrl = -effort_weight *
+    ||action||^2`` and ``reward_success = success_bonus`` when the distance is
+    below ``success_threshold``; all three terms and ``is_success`` are in ``info``.
+
+    Continuous-time ``info`` keys on every step (arrays of shape (n,)):
+        ``joint_q_min``/``joint_q_max``: the smallest/largest position reached during
+        the step (rad; analytic parabola extremum in kinematic mode, every physics
+        substep in torque mode); ``joint_dq_abs_max``: the largest |velocity| (rad/s);
+        ``acc_command``: the commanded acceleration ``action * ddq_max`` (rad/s^2).
+        Torque mode adds ``acc_error_max`` (largest |realised - commanded|
+        acceleration over the substeps, rad/s^2) and ``q_zoh_error`` (end position
+        minus the exact zero-order-hold position, rad).
+
+    Args:
+        model: Path of an MJCF (``.xml``) or URDF (``.urdf``) file, or an ``MjSpec``.
+        joint_names: The actuated joints (hinge or slide), in action order. Other
+            joints of the model are removed (welded) unless ``keep_other_joints``.
+        ee: Name of the end-effector site, or of a body (a site is added at its origin).
+        limits: Joint limits of ``joint_names``. If None, position limits come from
+            the model's joint ranges (unlimited joints get infinite limits) and
+            ``dq_max`` and ``ddq_max`` are required.
+        dq_max: Velocity limits, rad/s (scalar or (n,)), when ``limits`` is None.
+        ddq_max: Acceleration limits, rad/s^2, when ``limits`` is None.
+        control_dt: Control period, s; a multiple of ``timestep``.
+        timestep: Physics timestep, s.
+        dynamics: ``"kinematic"`` or ``"torque"``.
+        model_error: Controller-model errors for ``"torque"``.
+        package_dirs: ``{package: directory}`` resolving URDF ``package://`` paths.
+        success_threshold: Distance counted as success, m.
+        effort_weight: Weight of the effort term.
+        success_bonus: Reward added on success.
+        init_fraction: Initial positions are drawn in the central fraction of each range.
+        keep_other_joints: Keep (frozen) joints that are not in ``joint_names``.
+        render_mode: ``None``, ``"human"``, ``"rgb_array"`` or ``"depth_array"``.
+        width: Render width, px.
+        height: Render height, px.
+        camera_config: MuJoCo free-camera settings for rendering.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}  # noqa: RUF012
+
+    def __init__(
+        self,
+        model: str | os.PathLike[str] | mujoco.MjSpec,
+        joint_names: Sequence[str],
+        ee: str,
+        *,
+        limits: JointLimits | None = None,
+        dq_max: ArrayLike | None = None,
+        ddq_max: ArrayLike | None = None,
+        control_dt: float = 0.05,
+        timestep: float = 0.002,
+        dynamics: Dynamics = "kinematic",
+        model_error: ModelError | Mapping[str, float] | None = None,
+        package_dirs: Mapping[str, str] | None = None,
+        success_threshold: float = 0.05,
+        effort_weight: float = 0.01,
+        success_bonus: float = 1.0,
+        init_fraction: float = 0.8,
+        keep_other_joints: bool = False,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+        camera_config: Mapping[str, Any] | None = None,
+    ) -> None:
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"Expected dynamics to be one of {DYNAMICS}, got {dynamics!r}")
+        if isinstance(model_error, Mapping):
+            model_error = ModelError(**model_error)
+        if model_error is not None and dynamics != "torque":
+            raise ValueError("model_error only applies to dynamics='torque'")
+        if not (np.isfinite(timestep) and timestep > 0):
+            raise ValueError(f"Expected timestep > 0 (s), got {timestep}")
+        frame_skip = round(control_dt / timestep)
+        if frame_skip < 1 or abs(frame_skip * timestep - control_dt) > 1e-9 * control_dt:
+            raise ValueError(
+                f"Expected control_dt to be a multiple of timestep={timestep} s, got {control_dt}"
+            )
+        if not 0.0 < init_fraction <= 1.0:
+            raise ValueError(f"Expected init_fraction in (0, 1], got {init_fraction}")
+        self.dynamics: Dynamics = dynamics
+        self.model_error = model_error
+        self.success_threshold = float(success_threshold)
+        self.effort_weight = float(effort_weight)
+        self.success_bonus = float(success_bonus)
+        self.init_fraction = float(init_fraction)
+        self.joint_names = tuple(joint_names)
+        if not self.joint_names:
+            raise ValueError("Expected at least one joint name")
+        self._reset_options: dict[str, Any] = {}
+        self._target_q = np.zeros(len(self.joint_names))
+
+        built = _build(model, self.joint_names, ee, timestep, package_dirs, keep_other_joints)
+        self._built_model = built.model
+        self.joint_limits: JointLimits = _resolve_limits(
+            limits, built.q_range, dq_max, ddq_max, self.joint_names
+        )
+        n = len(self.joint_names)
+        model_path = model if not isinstance(model, mujoco.MjSpec) else __file__
+        self.metadata = {**type(self).metadata, "render_fps": round(1.0 / control_dt)}
+        obs_space = spaces.Box(-np.inf, np.inf, (2 * n + 9,), np.float64)
+        cam = dict(DEFAULT_CAMERA if camera_config is None else camera_config)
+        MujocoEnv.__init__(
+            self,
+            os.fspath(os.path.abspath(model_path)),
+            frame_skip,
+            obs_space,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            default_camera_config=cam,
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
+        self._qadr = np.array([self.model.joint(j).qposadr[0] for j in self.joint_names])
+        self._dadr = np.array([self.model.joint(j).dofadr[0] for j in self.joint_names])
+        self._ee_site = self.model.site(built.ee_site).id
+        self._target_mocap = self.model.body(built.target_body).mocapid[0]
+        self._ddq_max = self.joint_limits.ddq_max.copy()
+        # Initial states must be viable for any admissible disturbance of the shield.
+        self._w_reset = np.maximum(max_disturbance(self.joint_limits, self.dt), 0.0)
+        self._target = np.zeros(3)
+        self._buf = [np.empty(n) for _ in range(5)]
+        self._ctrl_model: mujoco.MjModel | None = None
+        self._ctrl_data: mujoco.MjData | None = None
+        if dynamics == "torque":
+            self._ctrl_model = copy.deepcopy(self.model)
+            if model_error is not None:
+                self._ctrl_model.body_mass[:] *= model_error.mass_scale
+                self._ctrl_model.body_inertia[:] *= model_error.inertia_scale
+            self._ctrl_data = mujoco.MjData(self._ctrl_model)
+
+    # ------------------------------------------------------------------ setup
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        model = self._built_model
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of actuated joints."""
+        return len(self.joint_names)
+
+    def joint_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Copies of the actuated joints' ``(q, dq)``, rad and rad/s, shape (n,)."""
+        return self.data.qpos[self._qadr].copy(), self.data.qvel[self._dadr].copy()
+
+    def set_joint_state(self, q: ArrayLike, dq: ArrayLike) -> None:
+        """Set the actuated joints' positions and velocities (and update kinematics)."""
+        self.data.qpos[self._qadr] = np.asarray(q, dtype=np.float64)
+        self.data.qvel[self._dadr] = np.asarray(dq, dtype=np.float64)
+        mujoco.mj_kinematics(self.model, self.data)
+
+    @property
+    def target(self) -> NDArray[np.float64]:
+        """Target position, m (copy)."""
+        return self._target.copy()
+
+    def ee_position(self) -> NDArray[np.float64]:
+        """End-effector position, m (copy)."""
+        return self.data.site_xpos[self._ee_site].copy()
+
+    def ee_position_at(self, q: ArrayLike) -> NDArray[np.float64]:
+        """End-effector position for joint positions ``q`` (state left unchanged)."""
+        saved = self.data.qpos.copy()
+        self.data.qpos[self._qadr] = np.asarray(q, dtype=np.float64)
+        mujoco.mj_kinematics(self.model, self.data)
+        pos = self.data.site_xpos[self._ee_site].copy()
+        self.data.qpos[:] = saved
+        mujoco.mj_kinematics(self.model, self.data)
+        return pos
+
+    # ------------------------------------------------------------------ reset
+    def reset_model(self) -> NDArray[np.float64]:
+        """Draw a viable initial state and a target (``self.np_random`` only)."""
+        lim = self.joint_limits
+        rng = self.np_random
+        lo, hi = _finite_range(lim)
+        opts = self._reset_options
+        if "target_q" in opts:
+            q_t = np.asarray(opts["target_q"], dtype=np.float64)
+        else:
+            q_t = rng.uniform(lo, hi)
+        self._target_q = q_t
+        self._target = self.ee_position_at(q_t)
+        self.data.mocap_pos[self._target_mocap] = self._target
+        mid = 0.5 * (lo + hi)
+        half = 0.5 * self.init_fraction * (hi - lo)
+        q0 = (
+            np.asarray(opts["q0"], dtype=np.float64)
+            if "q0" in opts
+            else rng.uniform(mid - half, mid + half)
+        )
+        if "dq0" in opts:
+            dq0 = np.asarray(opts["dq0"], dtype=np.float64)
+        else:
+            dq0 = rng.uniform(-0.1, 0.1, lim.n) * lim.dq_max
+            for _ in range(30):  # shrink until inside the robust kernel (dq = 0 always is)
+                ok = is_viable(q0, dq0, lim, self._w_reset)
+                if ok.all():
+                    break
+                dq0 = np.where(ok, dq0, 0.5 * dq0)
+            dq0 = np.where(is_viable(q0, dq0, lim, self._w_reset), dq0, 0.0)
+        self.set_joint_state(q0, dq0)
+        return self._get_obs()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float64], dict[str, Any]]:
+        """Reset; ``options`` may fix ``q0``, ``dq0`` (initial state) or ``target_q``.
+
+        ``info`` holds ``target_q`` (the joint configuration the target was drawn from)
+        and ``near_limit_target``: whether a joint of it lies within 10 % of its range
+        from a limit.
+        """
+        self._reset_options = dict(options or {})
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, info
+
+    def _get_reset_info(self) -> dict[str, Any]:
+        lo, hi = _finite_range(self.joint_limits)
+        frac = (self._target_q - lo) / (hi - lo)
+        return {
+            "target_q": self._target_q.copy(),
+            "near_limit_target": bool(((frac < 0.1) | (frac > 0.9)).any()),
+            "distance": float(np.linalg.norm(self._target - self.ee_position())),
+        }
+
+    # ------------------------------------------------------------------- step
+    def _get_obs(self) -> NDArray[np.float64]:
+        ee = self.data.site_xpos[self._ee_site]
+        return np.concatenate(
+            (
+                self.data.qpos[self._qadr],
+                self.data.qvel[self._dadr],
+                ee,
+                self._target,
+                self._target - ee,
+            )
+        )
+
+    def _check_action(self, action: ArrayLike) -> NDArray[np.float64]:
+        a = np.asarray(action, dtype=np.float64)
+        n = self.n_joints
+        if a.shape != (n,):
+            raise ValueError(f"Expected action of shape ({n},), got {a.shape}")
+        if not np.isfinite(a).all():
+            j = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise ValueError(
+                f"Expected a finite action, got {a[j]} for {self.joint_limits.label(j)} "
+                f"({self.joint_names[j]!r})"
+            )
+        return a
+
+    def step(
+        self, action: ArrayLike
+    ) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
+        """Apply ``action * ddq_max`` (rad/s^2) for one control period (no clipping)."""
+        a_norm = self._check_action(action)
+        acc = a_norm * self._ddq_max
+        if self.dynamics == "kinematic":
+            info = self._step_kinematic(acc)
+        else:
+            info = self._step_torque(acc)
+        obs = self._get_obs()
+        dist = float(np.linalg.norm(obs[-3:]))
+        success = dist < self.success_threshold
+        r_dist = -dist
+        r_ctrl = -self.effort_weight * float(a_norm @ a_norm)
+        r_succ = self.success_bonus if success else 0.0
+        info.update(
+            reward_dist=r_dist,
+            reward_ctrl=r_ctrl,
+            reward_success=r_succ,
+            distance=dist,
+            is_success=success,
+        )
+        if self.render_mode == "human":
+            self.render()
+        return obs, r_dist + r_ctrl + r_succ, False, False, info
+
+    def _step_kinematic(self, acc: NDArray[np.float64]) -> dict[str, Any]:
+        d = self.data
+        q = d.qpos[self._qadr]
+        dq = d.qvel[self._dadr]
+        q1, dq1, lo, hi, vmax = self._buf
+        _kernel.zoh_loop(q, dq, acc, self.dt, q1, dq1, lo, hi, vmax)
+        d.qpos[self._qadr] = q1
+        d.qvel[self._dadr] = dq1
+        d.time += self.dt
+        mujoco.mj_kinematics(self.model, d)
+        return {
+            "joint_q_min": lo.copy(),
+            "joint_q_max": hi.copy(),
+            "joint_dq_abs_max": vmax.copy(),
+            "acc_command": acc,
+        }
+
+    def _step_torque(self, acc: NDArray[np.float64]) -> dict[str, Any]:
+        m, d = self.model, self.data
+        cm, cd = self._ctrl_model, self._ctrl_data
+        assert cm is not None and cd is not None
+        qa, da = self._qadr, self._dadr
+        q0 = d.qpos[qa].copy()
+        dq0 = d.qvel[da].copy()
+        lo = q0.copy()
+        hi = q0.copy()
+        vmax = np.abs(dq0)
+        err = np.zeros_like(q0)
+        h = m.opt.timestep
+        for _ in range(self.frame_skip):
+            cd.qpos[:] = d.qpos
+            cd.qvel[:] = d.qvel
+            cd.qacc[:] = 0.0
+            cd.qacc[da] = acc
+            mujoco.mj_inverse(cm, cd)
+            d.qfrc_applied[:] = cd.qfrc_inverse
+            v_before = d.qvel[da].copy()
+            mujoco.mj_step(m, d)
+            q = d.qpos[qa]
+            v = d.qvel[da]
+            np.minimum(lo, q, out=lo)
+            np.maximum(hi, q, out=hi)
+            np.maximum(vmax, np.abs(v), out=vmax)
+            np.maximum(err, np.abs((v - v_before) / h - acc), out=err)
+        mujoco.mj_kinematics(m, d)
+        dt = self.dt
+        return {
+            "joint_q_min": lo,
+            "joint_q_max": hi,
+            "joint_dq_abs_max": vmax,
+            "acc_command": acc,
+            "acc_error_max": err,
+            "q_zoh_error": d.qpos[qa] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
+        }
+
+
+# ----------------------------------------------------------------------- model
+@dataclasses.dataclass
+class _Built:
+    model: mujoco.MjModel
+    q_range: NDArray[np.float64]  # (n, 2), +-inf where unlimited
+    ee_site: str
+    target_body: str
+
+
+def _build(
+    model: str | os.PathLike[str] | mujoco.MjSpec,
+    joint_names: Sequence[str],
+    ee: str,
+    timestep: float,
+    package_dirs: Mapping[str, str] | None,
+    keep_other_joints: bool,
+) -> _Built:
+    spec = model.copy() if isinstance(model, mujoco.MjSpec) else load_spec(model, package_dirs)
+    spec.compiler.discardvisual = False  # keep the visual-only geoms added below
+    names = {j.name: j for j in spec.joints}
+    q_range = np.empty((len(joint_names), 2))
+    for i, name in enumerate(joint_names):
+        if name not in names:
+            raise ValueError(f"No joint named {name!r} in the model; joints are {sorted(names)}")
+        j = names[name]
+        if j.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+            raise ValueError(f"Expected joint {name!r} to be a hinge or slide joint, got {j.type}")
+        limited = j.limited == mujoco.mjtLimited.mjLIMITED_TRUE or (
+            j.limited == mujoco.mjtLimited.mjLIMITED_AUTO and j.range[0] < j.range[1]
+        )
+        q_range[i] = j.range if limited else (-np.inf, np.inf)
+    if not keep_other_joints:
+        for eq in list(spec.equalities):
+            spec.delete(eq)
+        for j in list(spec.joints):
+            if j.name not in joint_names:
+                spec.delete(j)
+    for j in spec.joints:  # no end stops: violations must be visible, not absorbed
+        j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    sites = {s.name for s in spec.sites}
+    if ee in sites:
+        ee_site = ee
+    else:
+        bodies = {b.name: b for b in spec.bodies}
+        if ee not in bodies:
+            raise ValueError(f"No site or body named {ee!r} in the model")
+        ee_site = "ee_site"
+        bodies[ee].add_site(name=ee_site, size=[0.015, 0, 0], rgba=[1, 0.5, 0, 1])
+    target = spec.worldbody.add_body(name="reach_target", mocap=True)
+    target.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[0.025, 0, 0],
+        rgba=[0.1, 0.8, 0.1, 0.6],
+        contype=0,
+        conaffinity=0,
+    )
+    if not any(True for _ in spec.lights):
+        spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    # Exact inverse dynamics with Euler need eulerdamp off; the task needs no contacts.
+    spec.option.disableflags |= (
+        mujoco.mjtDisableBit.mjDSBL_EULERDAMP | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    )
+    return _Built(spec.compile(), q_range, ee_site, "reach_target")
+
+
+def _resolve_limits(
+    limits: JointLimits | None,
+    q_range: NDArray[np.float64],
+    dq_max: ArrayLike | None,
+    ddq_max: ArrayLike | None,
+    joint_names: Sequence[str],
+) -> JointLimits:
+    n = len(joint_names)
+    if limits is not None:
+        if not isinstance(limits, JointLimits):
+            raise TypeError(f"Expected limits to be a JointLimits, got {type(limits).__name__}")
+        if limits.n != n:
+            raise ValueError(f"Expected limits for {n} joints {tuple(joint_names)}, got {limits.n}")
+        return limits
+    if dq_max is None or ddq_max is None:
+        missing = [k for k, v in (("dq_max", dq_max), ("ddq_max", ddq_max)) if v is None]
+        raise ValueError(
+            f"{' and '.join(missing)} required when limits is None: the model gives position "
+            "limits only (pass limits=JointLimits(...) or dq_max=..., ddq_max=...)"
+        )
+    return JointLimits(q_range[:, 0], q_range[:, 1], dq_max, ddq_max, names=joint_names)
+
+
+def _finite_range(lim: JointLimits) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Sampling range per joint: the limits, or [-pi, pi] where a side is unlimited."""
+    lo = np.where(np.isfinite(lim.q_min), lim.q_min, np.minimum(-np.pi, lim.q_max - 2 * np.pi))
+    hi = np.where(np.isfinite(lim.q_max), lim.q_max, np.maximum(np.pi, lo + 2 * np.pi))
+    return lo, hi

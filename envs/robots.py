@@ -1,0 +1,91 @@
+"""The project's three reaching environments."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from envs.models import ASSETS, PANDA_DDQ_MAX, PANDA_JOINTS, panda_urdf, urdf_joint_limits
+from envs.reach import ReachEnv
+from safe_joint_env import JointLimits
+
+__all__ = ["PandaReachEnv", "PlanarReachEnv", "SingleJointEnv"]
+
+#: Planar arm: velocity and acceleration limits (position limits are in the MJCF).
+PLANAR_DQ_MAX = np.array([2.0, 2.5, 3.0])
+PLANAR_DDQ_MAX = np.array([8.0, 10.0, 12.0])
+
+
+class SingleJointEnv(ReachEnv):
+    """The paper's single joint (Sec. IV-A): q in [-2, 2] rad, 5 rad/s, 10 rad/s^2, dt 0.1 s.
+
+    The joint swings a 0.5 m link about the vertical axis; the target is the tip
+    position of a random joint angle. Keyword arguments go to :class:`ReachEnv`.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("control_dt", 0.1)
+        kwargs.setdefault("success_threshold", 0.02)
+        kwargs.setdefault(
+            "camera_config",
+            {"distance": 1.6, "elevation": -60.0, "azimuth": 90.0, "lookat": np.zeros(3)},
+        )
+        super().__init__(
+            ASSETS / "single_joint.xml",
+            ["joint"],
+            "ee",
+            dq_max=5.0,
+            ddq_max=10.0,
+            **kwargs,
+        )
+
+
+class PlanarReachEnv(ReachEnv):
+    """A 3-link planar arm (0.40, 0.35, 0.25 m) with tight limits, dt 0.05 s.
+
+    Position limits [-1.6, 1.6], [-2.2, 2.2], [-2.0, 2.0] rad; velocity limits
+    2.0, 2.5, 3.0 rad/s; acceleration limits 8, 10, 12 rad/s^2.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("control_dt", 0.05)
+        super().__init__(
+            ASSETS / "planar_arm.xml",
+            ["joint1", "joint2", "joint3"],
+            "ee",
+            dq_max=PLANAR_DQ_MAX,
+            ddq_max=PLANAR_DDQ_MAX,
+            **kwargs,
+        )
+
+
+def panda_limits() -> JointLimits:
+    """Panda limits: position and velocity from the URDF, acceleration from the datasheet."""
+    urdf = urdf_joint_limits(panda_urdf(), PANDA_JOINTS)
+    return JointLimits(
+        urdf["lower"], urdf["upper"], urdf["velocity"], PANDA_DDQ_MAX, names=PANDA_JOINTS
+    )
+
+
+class PandaReachEnv(ReachEnv):
+    """Franka Emika Panda (7 joints) from example-robot-data's ``panda_collision.urdf``.
+
+    The fingers are welded (not part of the action). The end effector is the
+    ``panda_hand_tcp`` frame. dt 0.05 s.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("control_dt", 0.05)
+        kwargs.setdefault(
+            "camera_config",
+            {
+                "distance": 2.4,
+                "elevation": -25.0,
+                "azimuth": 135.0,
+                "lookat": np.array([0.0, 0.0, 0.4]),
+            },
+        )
+        super().__init__(
+            panda_urdf(), PANDA_JOINTS, "panda_hand_tcp", limits=panda_limits(), **kwargs
+        )
