@@ -194,11 +194,14 @@ class ReachEnv(MujocoEnv):
         self._ctrl_model: mujoco.MjModel | None = None
         self._ctrl_data: mujoco.MjData | None = None
         if dynamics == "torque":
-            self._ctrl_model = copy.deepcopy(self.model)
             if model_error is not None:
+                self._ctrl_model = copy.deepcopy(self.model)
                 self._ctrl_model.body_mass[:] *= model_error.mass_scale
                 self._ctrl_model.body_inertia[:] *= model_error.inertia_scale
-            self._ctrl_data = mujoco.MjData(self._ctrl_model)
+                self._ctrl_data = mujoco.MjData(self._ctrl_model)
+            self._sub_q = np.empty((frame_skip, self.model.nq))
+            self._sub_v = np.empty((frame_skip, self.model.nv))
+            self._tau = np.empty(self.model.nv)
 
     # ------------------------------------------------------------------ setup
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -369,40 +372,54 @@ class ReachEnv(MujocoEnv):
 
     def _step_torque(self, acc: NDArray[np.float64]) -> dict[str, Any]:
         m, d = self.model, self.data
-        cm, cd = self._ctrl_model, self._ctrl_data
-        assert cm is not None and cd is not None
         qa, da = self._qadr, self._dadr
         q0 = d.qpos[qa].copy()
         dq0 = d.qvel[da].copy()
-        lo = q0.copy()
-        hi = q0.copy()
-        vmax = np.abs(dq0)
-        err = np.zeros_like(q0)
-        h = m.opt.timestep
-        for _ in range(self.frame_skip):
-            cd.qpos[:] = d.qpos
-            cd.qvel[:] = d.qvel
-            cd.qacc[:] = 0.0
-            cd.qacc[da] = acc
-            mujoco.mj_inverse(cm, cd)
-            d.qfrc_applied[:] = cd.qfrc_inverse
-            v_before = d.qvel[da].copy()
-            mujoco.mj_step(m, d)
-            q = d.qpos[qa]
-            v = d.qvel[da]
-            np.minimum(lo, q, out=lo)
-            np.maximum(hi, q, out=hi)
-            np.maximum(vmax, np.abs(v), out=vmax)
-            np.maximum(err, np.abs((v - v_before) / h - acc), out=err)
+        acc_full = np.zeros(m.nv)
+        acc_full[da] = acc
+        k_sub = self.frame_skip
+        qs, vs = self._sub_q, self._sub_v
+        tau = self._tau
+        cm, cd = self._ctrl_model, self._ctrl_data
+        qpos, qvel = d.qpos, d.qvel
+        bias, passive, applied = d.qfrc_bias, d.qfrc_passive, d.qfrc_applied
+        step1, step2, mul_m, add, sub = (
+            mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_mulM, np.add, np.subtract
+        )  # fmt: skip
+        for k in range(k_sub):
+            if cm is None:
+                # Exact model: tau = M(q) a + bias - passive, from the state's own
+                # position/velocity stage (mj_step1), then integrate (mj_step2).
+                step1(m, d)
+                mul_m(m, d, tau, acc_full)
+                add(tau, bias, out=tau)
+                sub(tau, passive, out=applied)
+                step2(m, d)
+            else:
+                # The controller's (perturbed) model computes the forces.
+                cd.qpos[:] = qpos
+                cd.qvel[:] = qvel
+                cd.qacc[:] = acc_full
+                mujoco.mj_inverse(cm, cd)
+                applied[:] = cd.qfrc_inverse
+                mujoco.mj_step(m, d)
+            qs[k] = qpos
+            vs[k] = qvel
         mujoco.mj_kinematics(m, d)
         dt = self.dt
+        h = m.opt.timestep
+        q_sub = qs[:, qa]
+        v_sub = vs[:, da]
         return {
-            "joint_q_min": lo,
-            "joint_q_max": hi,
-            "joint_dq_abs_max": vmax,
+            "joint_q_min": np.minimum(q0, q_sub.min(axis=0)),
+            "joint_q_max": np.maximum(q0, q_sub.max(axis=0)),
+            "joint_dq_abs_max": np.maximum(np.abs(dq0), np.abs(v_sub).max(axis=0)),
             "acc_command": acc,
-            "acc_error_max": err,
-            "q_zoh_error": d.qpos[qa] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
+            # Euler: qvel += h qacc, so the realised acceleration is the velocity increment / h.
+            "acc_error_max": np.abs(np.diff(v_sub, axis=0, prepend=dq0[None]) / h - acc).max(
+                axis=0
+            ),
+            "q_zoh_error": q_sub[-1] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
         }
 
 
