@@ -12,7 +12,7 @@ Importing this package registers (``max_episode_steps`` set at registration):
 from gymnasium.envs.registration import register, registry
 
 from envs.models import load_spec, panda_urdf, urdf_joint_limits
-from envs.reach import ModelError, ReachEnv
+from envs.reach import ModelError, ReachEnv, torque_mode_w_max
 from envs.robots import PandaReachEnv, PlanarReachEnv, SingleJointEnv, panda_limits
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "load_spec",
     "panda_limits",
     "panda_urdf",
+    "torque_mode_w_max",
     "urdf_joint_limits",
 ]
 

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from envs.models import load_spec
 from safe_joint_env import JointLimits, _kernel, is_viable, max_disturbance
 
-__all__ = ["Dynamics", "ModelError", "ReachEnv"]
+__all__ = ["Dynamics", "ModelError", "ReachEnv", "torque_mode_w_max"]
 
 Dynamics = Literal["kinematic", "torque"]
 DYNAMICS: tuple[str, ...] = ("kinematic", "torque")
@@ -45,6 +45,22 @@ class ModelError:
             v = getattr(self, f)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"Expected ModelError.{f} to be finite and > 0, got {v}")
+
+
+def torque_mode_w_max(
+    acc_error: ArrayLike, timestep: float, dt: float, ddq_max: ArrayLike, margin: float = 1.5
+) -> NDArray[np.float64]:
+    """Disturbance bound (rad/s^2) covering torque mode's errors, from a measurement.
+
+    ``margin * acc_error + (timestep / dt) * ddq_max``: the measured worst
+    model-mismatch acceleration error (``info["acc_error_max"]`` over calibration
+    runs) with a safety margin, plus semi-implicit Euler's extra position
+    ``dt * h * a / 2`` per step expressed as an acceleration (``dt^2 w / 2`` with
+    ``w = h a / dt``). An empirical budget: it holds for the states the calibration
+    visited, so calibrate with the agents and disturbances you will deploy with.
+    """
+    err = np.asarray(acc_error, dtype=np.float64)
+    return margin * err + (timestep / dt) * np.asarray(ddq_max, dtype=np.float64)
 
 
 class ReachEnv(MujocoEnv):

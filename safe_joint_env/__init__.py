@@ -21,21 +21,33 @@ from safe_joint_env.bounds import (
 )
 from safe_joint_env.errors import DisturbanceError, JointLimitsError, SafeJointError, StateError
 from safe_joint_env.limits import JointLimits
+from safe_joint_env.wrappers import (
+    AccelerationDisturbance,
+    JointLimitMonitor,
+    JointLimitShield,
+    VectorJointLimitShield,
+    pd_noise_to_w_max,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AccBounds",
     "AccelerationBounds",
+    "AccelerationDisturbance",
     "BoundsDetail",
     "Constraint",
     "DisturbanceError",
+    "JointLimitMonitor",
+    "JointLimitShield",
     "JointLimits",
     "JointLimitsError",
     "SafeJointError",
     "StateError",
+    "VectorJointLimitShield",
     "acc_bounds",
     "acc_bounds_detail",
     "is_viable",
     "max_disturbance",
+    "pd_noise_to_w_max",
 ]

@@ -1,0 +1,183 @@
+"""A batched shield for Gymnasium vector envs: all sub-envs' boxes in one call."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import SyncVectorEnv, VectorEnv, VectorWrapper
+from numpy.typing import ArrayLike, NDArray
+
+from safe_joint_env.bounds import AccelerationBounds, Method
+from safe_joint_env.limits import JointLimits
+from safe_joint_env.wrappers._common import LinearActionMap, brake, project
+from safe_joint_env.wrappers.shield import INVALID_ACTION_MODES, PROJECTIONS, Projection
+
+__all__ = ["VectorJointLimitShield"]
+
+VectorStateFn = Callable[[VectorEnv], tuple[ArrayLike, ArrayLike]]
+
+
+class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
+    """:class:`JointLimitShield` for a whole ``VectorEnv``, computing every box in one call.
+
+    Gives exactly the per-env shield's applied actions (the same elementwise kernel on
+    a ``(num_envs, n)`` batch). The sub-envs must be this project's kind (``joint_limits``,
+    ``dt``, ``joint_state()`` on ``unwrapped``) or ``limits``, ``dt`` and
+    ``state_fn(vector_env) -> (q, dq)`` of shape ``(num_envs, n)`` are given. A
+    ``SyncVectorEnv`` is read directly; other vector envs through ``call("joint_state")``.
+
+    ``infos`` get the same ``shield_*`` keys as the per-env shield, stacked over
+    sub-envs (with Gymnasium's ``_key`` masks), plus ``reward_task``.
+
+    Args:
+        env: The vector env.
+        limits, dt, w_max, method, projection, intervention_penalty, on_invalid_action:
+            As for :class:`JointLimitShield`.
+        state_fn: Reads the batched state when the sub-envs cannot be read.
+    """
+
+    def __init__(
+        self,
+        env: VectorEnv,
+        *,
+        limits: JointLimits | None = None,
+        dt: float | None = None,
+        w_max: ArrayLike = 0.0,
+        method: Method = "viability",
+        projection: Projection = "clip",
+        state_fn: VectorStateFn | None = None,
+        intervention_penalty: float = 0.0,
+        on_invalid_action: Literal["raise", "brake"] = "raise",
+    ) -> None:
+        if not isinstance(env.single_action_space, gym.spaces.Box):
+            raise TypeError(
+                "VectorJointLimitShield needs a Box action space, got "
+                f"{type(env.single_action_space).__name__}"
+            )
+        gym.utils.RecordConstructorArgs.__init__(
+            self, limits=limits, dt=dt, w_max=w_max, method=method, projection=projection,
+            state_fn=state_fn, intervention_penalty=intervention_penalty,
+            on_invalid_action=on_invalid_action,
+        )  # fmt: skip
+        VectorWrapper.__init__(self, env)
+        if projection not in PROJECTIONS:
+            raise ValueError(f"Expected projection to be one of {PROJECTIONS}, got {projection!r}")
+        if on_invalid_action not in INVALID_ACTION_MODES:
+            raise ValueError(
+                f"Expected on_invalid_action to be one of {INVALID_ACTION_MODES}, got {on_invalid_action!r}"
+            )
+        if limits is None:
+            found = env.get_attr("joint_limits")
+            if not all(isinstance(x, JointLimits) for x in found):
+                raise ValueError(
+                    "VectorJointLimitShield: sub-envs have no joint_limits: pass limits="
+                )
+            if any(x != found[0] for x in found):
+                raise ValueError("VectorJointLimitShield: sub-envs have different joint_limits")
+            limits = found[0]
+        if not isinstance(limits, JointLimits):
+            raise TypeError(f"Expected limits to be a JointLimits, got {type(limits).__name__}")
+        if dt is None:
+            dts = env.get_attr("dt")
+            if any(x is None or x != dts[0] for x in dts):
+                raise ValueError(
+                    f"VectorJointLimitShield: sub-envs' dt differ or are missing ({dts}): pass dt="
+                )
+            dt = float(dts[0])
+        self.joint_limits = limits
+        self.dt = float(dt)
+        n = limits.n
+        if env.single_action_space.shape != (n,):
+            raise ValueError(
+                f"Expected the action space to have shape ({n},), got {env.single_action_space.shape}"
+            )
+        self.bounds = AccelerationBounds(limits, self.dt, w_max, method)
+        self.projection = projection
+        self.intervention_penalty = float(intervention_penalty)
+        self.on_invalid_action = on_invalid_action
+        self._ddq = limits.ddq_max
+        self._map = LinearActionMap(env.single_action_space, self._ddq)
+        if state_fn is not None:
+            self._read = lambda: state_fn(env)
+        elif isinstance(env, SyncVectorEnv):
+            readers = [e.unwrapped.joint_state for e in env.envs]
+            q_buf = np.empty((env.num_envs, n))
+            dq_buf = np.empty((env.num_envs, n))
+
+            def read() -> tuple[NDArray, NDArray]:
+                for i, r in enumerate(readers):
+                    q_buf[i], dq_buf[i] = r()
+                return q_buf, dq_buf
+
+            self._read = read
+        else:
+
+            def read_call() -> tuple[NDArray, NDArray]:
+                states = env.call("joint_state")
+                return np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
+
+            self._read = read_call
+        self._needs_reset = True
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset all sub-envs."""
+        out = self.env.reset(**kwargs)
+        self._needs_reset = False
+        return out
+
+    def step(self, actions: ArrayLike) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        """Project every sub-env's action into its box, then step the vector env."""
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("Cannot call VectorJointLimitShield.step before reset()")
+        a = np.array(actions, dtype=np.float64)
+        shape = (self.num_envs, self.joint_limits.n)
+        if a.shape != shape:
+            raise ValueError(f"Expected actions of shape {shape}, got {a.shape}")
+        q, dq = self._read()
+        d = self.bounds.detail(q, dq)
+        finite = np.isfinite(a).all(axis=1)
+        if not finite.all() and self.on_invalid_action == "raise":
+            i, j = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(
+                f"Expected finite actions, got {a[i, j]} for sub-env {i}, {self.joint_limits.label(int(j))}"
+            )
+        proposed = self._map.to_acc(np.where(np.isfinite(a), a, 0.0))
+        applied = project(proposed, d.lower, d.upper, self._ddq, self.projection)
+        applied = np.where(finite[:, None], applied, brake(dq, d.lower, d.upper))
+        proposed = np.where(finite[:, None], proposed, np.nan)
+        diff = np.where(finite[:, None], (applied - proposed) / self._ddq, 0.0)
+        correction = np.sqrt((diff * diff).sum(axis=1))
+        applied_actions = self._map.to_action(applied)
+        obs, rewards, terminations, truncations, infos = self.env.step(applied_actions)
+        penalty = self.intervention_penalty * correction**2
+        viable = d.viable.all(axis=1)
+        extra = {
+            "shield_acc_proposed": proposed,
+            "shield_acc_applied": applied,
+            "shield_lower": d.lower,
+            "shield_upper": d.upper,
+            "shield_action_applied": applied_actions,
+            "shield_active_lower": d.active_lower,
+            "shield_active_upper": d.active_upper,
+            "shield_intervened": ~finite | (applied != proposed).any(axis=1),
+            "shield_correction": correction,
+            "shield_viable": viable,
+            "shield_recovery": ~viable & (self.bounds.method == "viability"),
+            "shield_invalid_action": ~finite,
+            "shield_penalty": penalty,
+            "reward_task": np.asarray(rewards, dtype=np.float64),
+        }
+        mask = np.ones(self.num_envs, dtype=bool)
+        for k, v in extra.items():
+            infos[k] = v
+            infos["_" + k] = mask
+        return (
+            obs,
+            np.asarray(rewards, dtype=np.float64) - penalty,
+            terminations,
+            truncations,
+            infos,
+        )
