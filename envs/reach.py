@@ -235,6 +235,22 @@ class ReachEnv(MujocoEnv):
         """Copies of the actuated joints' ``(q, dq)``, rad and rad/s, shape (n,)."""
         return self.data.qpos[self._qadr].copy(), self.data.qvel[self._dadr].copy()
 
+    def joint_state_views(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Live read-only views ``(q, dq)`` into MjData, or None if the joints are not contiguous.
+
+        Unlike :meth:`joint_state` they are not copies: they follow the simulation.
+        Batched readers (the vector shield) use them to avoid per-step allocations.
+        """
+        qa, da = self._qadr, self._dadr
+        n = len(qa)
+        if not ((np.diff(qa) == 1).all() and (np.diff(da) == 1).all()):
+            return None
+        q = self.data.qpos[qa[0] : qa[0] + n]
+        dq = self.data.qvel[da[0] : da[0] + n]
+        q.flags.writeable = False
+        dq.flags.writeable = False
+        return q, dq
+
     def set_joint_state(self, q: ArrayLike, dq: ArrayLike) -> None:
         """Set the actuated joints' positions and velocities (and update kinematics)."""
         self.data.qpos[self._qadr] = np.asarray(q, dtype=np.float64)

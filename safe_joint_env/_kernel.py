@@ -273,6 +273,101 @@ def zoh_loop(q, dq, acc, dt, q1, dq1, q_lo, q_hi, dq_abs):
         dq_abs[i] = max(abs(vi), abs(ve))
 
 
+#: Rows of ``shield_loop``'s ``out`` (K, m, n) and ``flags`` (4, m) buffers.
+OUT_LOWER, OUT_UPPER, OUT_PROPOSED, OUT_APPLIED, OUT_ACTION = 0, 1, 2, 3, 4
+OUT_ACTIVE_LOWER, OUT_ACTIVE_UPPER, OUT_VIABLE = 5, 6, 7
+OUT_ROWS = 8
+FLAG_CORRECTION, FLAG_INTERVENED, FLAG_VIABLE, FLAG_INVALID = 0, 1, 2, 3
+FLAG_ROWS = 4
+
+
+def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_invalid, out, flags):
+    """The shield for m states at once: box, action map, projection, inverse map.
+
+    ``action`` (m, n) is in the agent's units, mapped affinely to accelerations by
+    ``acc = (action - center) * ddq_max / half``. With ``scale`` False the command is
+    clipped into [lower, upper]; with ``scale`` True, ``u = clip(acc / ddq_max, -1, 1)``
+    is mapped onto the box: ``lower + (u + 1) / 2 (upper - lower)``. A row with a
+    non-finite action gets the box's strongest deceleration (``lower`` when moving
+    up, ``upper`` when moving down) when ``brake_invalid``; otherwise it is counted.
+
+    Writes ``out[OUT_*]`` (m, n) and ``flags[FLAG_*]`` (m,): correction
+    ``||(applied - proposed) / ddq_max||``, intervened, all joints viable, invalid.
+
+    Returns:
+        ``(bad_states, bad_actions)``: counts of non-finite ``q``/``dq`` entries and of
+        rows with a non-finite action that were not braked.
+    """
+    m, n = q.shape
+    inv_dt = 1.0 / dt
+    bad_states = 0
+    bad_actions = 0
+    for i in range(m):
+        invalid = False
+        for j in range(n):
+            if not math.isfinite(action[i, j]):
+                invalid = True
+        if invalid and not brake_invalid:
+            bad_actions += 1
+        corr2 = 0.0
+        intervened = invalid
+        viable_all = True
+        for j in range(n):
+            qi = q[i, j]
+            dqi = dq[i, j]
+            if not (math.isfinite(qi) and math.isfinite(dqi)):
+                bad_states += 1
+                continue
+            ddq = params[3, j]
+            r = _joint_bounds(
+                qi,
+                dqi,
+                params[0, j],
+                params[1, j],
+                params[2, j],
+                ddq,
+                params[4, j],
+                dt,
+                inv_dt,
+                naive,
+            )
+            lo = r[0]
+            hi = r[1]
+            if invalid:
+                proposed = math.nan
+                if dqi > 0.0:
+                    applied = lo
+                elif dqi < 0.0:
+                    applied = hi
+                else:
+                    applied = min(max(0.0, lo), hi)
+            else:
+                proposed = (action[i, j] - center[j]) * ddq / half[j]
+                if scale:
+                    u = min(max(proposed / ddq, -1.0), 1.0)
+                    applied = lo + 0.5 * (u + 1.0) * (hi - lo)
+                else:
+                    applied = min(max(proposed, lo), hi)
+                diff = (applied - proposed) / ddq
+                corr2 += diff * diff
+                if applied != proposed:
+                    intervened = True
+            viable_all = viable_all and r[4]
+            out[0, i, j] = lo
+            out[1, i, j] = hi
+            out[2, i, j] = proposed
+            out[3, i, j] = applied
+            out[4, i, j] = applied * half[j] / ddq + center[j]
+            out[5, i, j] = r[2]
+            out[6, i, j] = r[3]
+            out[7, i, j] = r[4]
+        flags[0, i] = math.sqrt(corr2)
+        flags[1, i] = intervened
+        flags[2, i] = viable_all
+        flags[3, i] = invalid
+    return bad_states, bad_actions
+
+
 def bounds_loop_parallel(q, dq, params, dt, naive, lo, hi):
     """:func:`bounds_loop` with the rows spread over threads (large batches)."""
     m, n = q.shape
@@ -326,6 +421,7 @@ py_bounds_loop = _pure(bounds_loop, _joint_bounds=py_joint_bounds)
 py_detail_loop = _pure(detail_loop, _joint_bounds=py_joint_bounds)
 py_viable_loop = _pure(viable_loop, _in_kernel=in_kernel)
 py_zoh_loop = zoh_loop
+py_shield_loop = _pure(shield_loop, _joint_bounds=py_joint_bounds)
 
 if COMPILED:
     _jit = _numba.njit(cache=True, error_model="numpy")
@@ -341,6 +437,7 @@ if COMPILED:
     detail_loop = _jit(detail_loop)
     viable_loop = _jit(viable_loop)
     zoh_loop = _jit(zoh_loop)
+    shield_loop = _jit(shield_loop)
 else:  # pragma: no cover
     _in_kernel = in_kernel
     _joint_bounds = joint_bounds

@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env.limits import JointLimits
 
-__all__ = ["JointAccess", "LinearActionMap", "brake", "project", "resolve_joint_access"]
+__all__ = ["JointAccess", "LinearActionMap", "resolve_joint_access"]
 
 StateFn = Callable[[gym.Env], tuple[ArrayLike, ArrayLike]]
 
@@ -44,33 +44,6 @@ class LinearActionMap:
     def to_action(self, acc: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commanded acceleration, rad/s^2 -> action (agent units)."""
         return acc * self._inv + self.center
-
-
-def project(
-    proposed: NDArray[np.float64],
-    lower: NDArray[np.float64],
-    upper: NDArray[np.float64],
-    ddq_max: NDArray[np.float64],
-    projection: str,
-) -> NDArray[np.float64]:
-    """Safe acceleration for a proposed one, elementwise, any shape (..., n).
-
-    ``"clip"``: ``clip(proposed, lower, upper)``. ``"scale"``: the action range
-    ``[-ddq_max, ddq_max]`` mapped affinely onto ``[lower, upper]`` (proposals
-    outside the range are first clipped to it).
-    """
-    if projection == "clip":
-        return np.minimum(np.maximum(proposed, lower), upper)
-    u = np.clip(proposed / ddq_max, -1.0, 1.0)
-    return lower + 0.5 * (u + 1.0) * (upper - lower)
-
-
-def brake(
-    dq: ArrayLike, lower: NDArray[np.float64], upper: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """The box's strongest deceleration: ``lower`` when moving up, ``upper`` when moving down."""
-    dq = np.asarray(dq, dtype=np.float64)
-    return np.where(dq > 0, lower, np.where(dq < 0, upper, np.clip(0.0, lower, upper)))
 
 
 class JointAccess:
@@ -179,7 +152,12 @@ def resolve_joint_access(
         fn = state_fn
         read = lambda: fn(env)  # noqa: E731
     elif callable(own_state):
-        read = own_state
+        views_fn = getattr(base, "joint_state_views", None)
+        views = views_fn() if callable(views_fn) else None
+        if views is not None:  # live read-only views into the simulator: no copies per step
+            read = lambda: views  # noqa: E731
+        else:
+            read = own_state
     elif model is not None:
         joints = mj_joints if mj_joints is not None else _mujoco_joints(model)
         if len(joints) != limits.n:

@@ -9,15 +9,10 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safe_joint_env import _kernel
 from safe_joint_env.bounds import AccelerationBounds, Constraint, Method
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import (
-    LinearActionMap,
-    StateFn,
-    brake,
-    project,
-    resolve_joint_access,
-)
+from safe_joint_env.wrappers._common import LinearActionMap, StateFn, resolve_joint_access
 
 __all__ = ["JointLimitShield", "Projection"]
 
@@ -137,16 +132,21 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.projection: Projection = projection
         self.intervention_penalty = float(intervention_penalty)
         self.on_invalid_action = on_invalid_action
+        self._scale = projection == "scale"
+        self._brake = on_invalid_action == "brake"
         if (action_to_acc is None) != (acc_to_action is None):
             raise ValueError("Pass both action_to_acc and acc_to_action, or neither")
         self._ddq = self.joint_limits.ddq_max
-        if action_to_acc is None:
+        self._naive = method == "naive"
+        self._custom_map = action_to_acc is not None
+        if action_to_acc is None or acc_to_action is None:
+            # The kernel applies the linear map itself: acc = (a - center) ddq_max / half.
             amap = LinearActionMap(env.action_space, self._ddq)
-            self._to_acc: Callable[[NDArray[np.float64]], ArrayLike] = amap.to_acc
-            self._to_action: Callable[[NDArray[np.float64]], ArrayLike] = amap.to_action
+            self._center, self._half = amap.center, amap.half
         else:
-            assert acc_to_action is not None
+            # Custom maps run in Python; the kernel then sees accelerations (identity map).
             self._to_acc, self._to_action = action_to_acc, acc_to_action
+            self._center, self._half = np.zeros(self.joint_limits.n), self._ddq.copy()
         self._needs_reset = True
 
     # ----------------------------------------------------------------- gym API
@@ -177,45 +177,55 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         Raises:
             ValueError: wrong shape, or a non-finite action with ``on_invalid_action="raise"``.
         """
-        a = np.array(action, dtype=np.float64)  # a copy: the caller's array stays untouched
+        a = np.asarray(action, dtype=np.float64)  # read only: the caller's array stays untouched
         n = self.joint_limits.n
         if a.shape != (n,):
             raise ValueError(f"Expected action of shape ({n},), got {a.shape}")
         q, dq = self._read_state()
-        d = self.bounds.detail(q, dq)
-        lo, hi = d.lower, d.upper
-        invalid = not np.isfinite(a).all()
-        if invalid:
-            if self.on_invalid_action == "raise":
-                j = int(np.flatnonzero(~np.isfinite(a))[0])
-                raise ValueError(
-                    f"Expected a finite action, got {a[j]} for {self.joint_limits.label(j)}"
-                )
-            applied = brake(dq, lo, hi)  # the box's strongest deceleration
-            proposed = np.full(n, np.nan)
-            correction = np.nan
-            intervened = True
-        else:
-            proposed = np.asarray(self._to_acc(a), dtype=np.float64)
-            applied = project(proposed, lo, hi, self._ddq, self.projection)
-            diff = (applied - proposed) / self._ddq
-            correction = float(np.sqrt(diff @ diff))
-            intervened = bool((applied != proposed).any())
-        applied_action = np.asarray(self._to_action(applied), dtype=np.float64)
-        viable = bool(d.viable.all())
+        if self._custom_map:
+            a = np.asarray(self._to_acc(a), dtype=np.float64).reshape(n)  # accelerations
+        out = np.empty((_kernel.OUT_ROWS, 1, n))
+        flags = np.empty((_kernel.FLAG_ROWS, 1))
+        b = self.bounds
+        bad_states, bad_actions = _kernel.shield_loop(
+            np.asarray(q, dtype=np.float64).reshape(1, n),
+            np.asarray(dq, dtype=np.float64).reshape(1, n),
+            a.reshape(1, n),
+            b._params,
+            b.dt,
+            self._naive,
+            self._center,
+            self._half,
+            self._scale,
+            self._brake,
+            out,
+            flags,
+        )
+        if bad_states:
+            b(q, dq)  # raises the StateError naming the joint and value
+        if bad_actions:
+            j = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise ValueError(
+                f"Expected a finite action, got {a[j]} for {self.joint_limits.label(j)}"
+            )
+        o = out[:, 0]
+        applied_action = o[_kernel.OUT_ACTION]
+        if self._custom_map:
+            applied_action = np.asarray(self._to_action(o[_kernel.OUT_APPLIED]), dtype=np.float64)
+        viable = bool(flags[_kernel.FLAG_VIABLE, 0])
         info = {
-            "shield_acc_proposed": proposed,
-            "shield_acc_applied": applied,
-            "shield_lower": lo,
-            "shield_upper": hi,
+            "shield_acc_proposed": o[_kernel.OUT_PROPOSED],
+            "shield_acc_applied": o[_kernel.OUT_APPLIED],
+            "shield_lower": o[_kernel.OUT_LOWER],
+            "shield_upper": o[_kernel.OUT_UPPER],
             "shield_action_applied": applied_action,
-            "shield_active_lower": d.active_lower,
-            "shield_active_upper": d.active_upper,
-            "shield_intervened": intervened,
-            "shield_correction": 0.0 if invalid else correction,
+            "shield_active_lower": o[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
+            "shield_active_upper": o[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
+            "shield_intervened": bool(flags[_kernel.FLAG_INTERVENED, 0]),
+            "shield_correction": float(flags[_kernel.FLAG_CORRECTION, 0]),
             "shield_viable": viable,
-            "shield_recovery": (not viable) and self.bounds.method == "viability",
-            "shield_invalid_action": invalid,
+            "shield_recovery": (not viable) and not self._naive,
+            "shield_invalid_action": bool(flags[_kernel.FLAG_INVALID, 0]),
         }
         return applied_action, info
 

@@ -10,9 +10,10 @@ import numpy as np
 from gymnasium.vector import SyncVectorEnv, VectorEnv, VectorWrapper
 from numpy.typing import ArrayLike, NDArray
 
+from safe_joint_env import _kernel
 from safe_joint_env.bounds import AccelerationBounds, Method
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import LinearActionMap, brake, project
+from safe_joint_env.wrappers._common import LinearActionMap
 from safe_joint_env.wrappers.shield import INVALID_ACTION_MODES, PROJECTIONS, Projection
 
 __all__ = ["VectorJointLimitShield"]
@@ -103,14 +104,26 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if state_fn is not None:
             self._read = lambda: state_fn(env)
         elif isinstance(env, SyncVectorEnv):
-            readers = [e.unwrapped.joint_state for e in env.envs]
             q_buf = np.empty((env.num_envs, n))
             dq_buf = np.empty((env.num_envs, n))
+            views_fn = [getattr(e.unwrapped, "joint_state_views", None) for e in env.envs]
+            views = [f() if callable(f) else None for f in views_fn]
+            if all(v is not None for v in views):
+                pairs = [(q_buf[i], dq_buf[i], v[0], v[1]) for i, v in enumerate(views)]  # type: ignore[index]
 
-            def read() -> tuple[NDArray, NDArray]:
-                for i, r in enumerate(readers):
-                    q_buf[i], dq_buf[i] = r()
-                return q_buf, dq_buf
+                def read() -> tuple[NDArray, NDArray]:
+                    for qb, db, qv, dv in pairs:  # live views into each MjData
+                        qb[:] = qv
+                        db[:] = dv
+                    return q_buf, dq_buf
+
+            else:
+                readers = [e.unwrapped.joint_state for e in env.envs]
+
+                def read() -> tuple[NDArray, NDArray]:
+                    for i, r in enumerate(readers):
+                        q_buf[i], dq_buf[i] = r()
+                    return q_buf, dq_buf
 
             self._read = read
         else:
@@ -137,36 +150,49 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if a.shape != shape:
             raise ValueError(f"Expected actions of shape {shape}, got {a.shape}")
         q, dq = self._read()
-        d = self.bounds.detail(q, dq)
-        finite = np.isfinite(a).all(axis=1)
-        if not finite.all() and self.on_invalid_action == "raise":
+        m, n = shape
+        out = np.empty((_kernel.OUT_ROWS, m, n))
+        flags = np.empty((_kernel.FLAG_ROWS, m))
+        b = self.bounds
+        bad_states, bad_actions = _kernel.shield_loop(
+            np.ascontiguousarray(q, dtype=np.float64),
+            np.ascontiguousarray(dq, dtype=np.float64),
+            a,
+            b._params,
+            b.dt,
+            b.method == "naive",
+            self._map.center,
+            self._map.half,
+            self.projection == "scale",
+            self.on_invalid_action == "brake",
+            out,
+            flags,
+        )
+        if bad_states:
+            b(q, dq)  # raises the StateError naming the joint and value
+        if bad_actions:
             i, j = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(
                 f"Expected finite actions, got {a[i, j]} for sub-env {i}, {self.joint_limits.label(int(j))}"
             )
-        proposed = self._map.to_acc(np.where(np.isfinite(a), a, 0.0))
-        applied = project(proposed, d.lower, d.upper, self._ddq, self.projection)
-        applied = np.where(finite[:, None], applied, brake(dq, d.lower, d.upper))
-        proposed = np.where(finite[:, None], proposed, np.nan)
-        diff = np.where(finite[:, None], (applied - proposed) / self._ddq, 0.0)
-        correction = np.sqrt((diff * diff).sum(axis=1))
-        applied_actions = self._map.to_action(applied)
+        applied_actions = out[_kernel.OUT_ACTION]
         obs, rewards, terminations, truncations, infos = self.env.step(applied_actions)
+        correction = flags[_kernel.FLAG_CORRECTION]
         penalty = self.intervention_penalty * correction**2
-        viable = d.viable.all(axis=1)
+        viable = flags[_kernel.FLAG_VIABLE].astype(bool)
         extra = {
-            "shield_acc_proposed": proposed,
-            "shield_acc_applied": applied,
-            "shield_lower": d.lower,
-            "shield_upper": d.upper,
+            "shield_acc_proposed": out[_kernel.OUT_PROPOSED],
+            "shield_acc_applied": out[_kernel.OUT_APPLIED],
+            "shield_lower": out[_kernel.OUT_LOWER],
+            "shield_upper": out[_kernel.OUT_UPPER],
             "shield_action_applied": applied_actions,
-            "shield_active_lower": d.active_lower,
-            "shield_active_upper": d.active_upper,
-            "shield_intervened": ~finite | (applied != proposed).any(axis=1),
+            "shield_active_lower": out[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
+            "shield_active_upper": out[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
+            "shield_intervened": flags[_kernel.FLAG_INTERVENED].astype(bool),
             "shield_correction": correction,
             "shield_viable": viable,
-            "shield_recovery": ~viable & (self.bounds.method == "viability"),
-            "shield_invalid_action": ~finite,
+            "shield_recovery": ~viable & (b.method == "viability"),
+            "shield_invalid_action": flags[_kernel.FLAG_INVALID].astype(bool),
             "shield_penalty": penalty,
             "reward_task": np.asarray(rewards, dtype=np.float64),
         }
