@@ -1,1 +1,4 @@
-"""Stable-Baselines3 training and evaluation with and without the shield (see README)."""
+"""Stable-Baselines3 training and evaluation with and without the shield.
+
+``python -m train train|evaluate|compare``; see the README's "Training" section.
+"""

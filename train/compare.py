@@ -1,0 +1,361 @@
+"""Sweeps: a matrix of runs on a process pool or a Ray cluster, resumable; tables and plots."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import pathlib
+import traceback
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from train.config import SHIELDS, RunConfig
+from train.run import ERROR_FILE, METRICS_FILE, train_run, write_json_atomic
+
+__all__ = ["PRESETS", "Sweep", "collect", "plot", "run_sweep", "summarize"]
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The README's main job: PPO on PlanarReach, the four shields, a few minutes on 2 cores.
+    "quick": {
+        "algos": ["ppo"],
+        "envs": ["SafeJoint/PlanarReach-v0"],
+        "shields": list(SHIELDS),
+        "seeds": [0],
+        "timesteps": 30_000,
+        "eval_episodes": 10,
+    },
+    # The headline study: PPO and SAC, PlanarReach and PandaReach, 3 seeds (YAML timesteps).
+    "full": {
+        "algos": ["ppo", "sac"],
+        "envs": ["SafeJoint/PlanarReach-v0", "SafeJoint/PandaReach-v0"],
+        "shields": list(SHIELDS),
+        "seeds": [0, 1, 2],
+        "timesteps": None,
+        "eval_episodes": 20,
+    },
+}
+
+
+@dataclasses.dataclass
+class Sweep:
+    """A matrix of runs: algos x envs x shields x seeds, one disturbance setting."""
+
+    algos: Sequence[str]
+    envs: Sequence[str]
+    shields: Sequence[str]
+    seeds: Sequence[int]
+    disturbance: str = "uniform"
+    alpha: float = 1.0
+    dynamics: str = "kinematic"
+    timesteps: int | None = None
+    eval_episodes: int = 20
+    hyperparams: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def configs(self) -> list[RunConfig]:
+        """The run configurations, in a stable order."""
+        return [
+            RunConfig(
+                algo=a,
+                env_id=e,
+                shield=s,
+                disturbance=self.disturbance,
+                alpha=self.alpha,
+                dynamics=self.dynamics,
+                seed=seed,
+                timesteps=self.timesteps,
+                eval_episodes=self.eval_episodes,
+                hyperparams=dict(self.hyperparams),
+            )
+            for a in self.algos
+            for e in self.envs
+            for s in self.shields
+            for seed in self.seeds
+        ]
+
+
+def is_finished(run_dir: pathlib.Path) -> bool:
+    """A run is finished when its ``metrics.json`` says ``status: ok``."""
+    try:
+        return json.loads((run_dir / METRICS_FILE).read_text()).get("status") == "ok"
+    except (OSError, ValueError):
+        return False
+
+
+def _run_one(
+    config: dict[str, Any], run_dir: str, hyperparams_file: str | None, command: str
+) -> dict[str, Any]:
+    """Worker: one run; never raises (a failure is returned and recorded in error.json)."""
+    cfg = RunConfig(**config)
+    try:
+        m = train_run(cfg, run_dir, hyperparams_file=hyperparams_file, command=command)
+        return {"run": cfg.name, "status": "ok", "eval": m.get("eval", {})}
+    except Exception as exc:
+        path = pathlib.Path(run_dir) / ERROR_FILE
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(
+                path, {"status": "failed", "error": repr(exc), "traceback": traceback.format_exc()}
+            )
+        return {"run": cfg.name, "status": "failed", "error": repr(exc)}
+
+
+def run_sweep(
+    sweep: Sweep,
+    out: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    hyperparams_file: str | None = None,
+    command: str = "",
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every unfinished run of ``sweep`` under ``out/runs/``; return their statuses.
+
+    ``backend="local"``: a process pool (one process per core by default; each run in
+    a fresh process). ``backend="ray"``: each run is a Ray task on the cluster at
+    ``ray_address`` (a local Ray instance when None). Finished runs (``metrics.json``
+    with ``status: ok``) are skipped, so an interrupted sweep resumes; a failing run
+    records ``error.json`` and the sweep goes on.
+    """
+    out = pathlib.Path(out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    todo, results = [], []
+    for cfg in sweep.configs():
+        run_dir = runs_dir / cfg.name
+        if is_finished(run_dir):
+            results.append({"run": cfg.name, "status": "skipped"})
+        else:
+            todo.append((dataclasses.asdict(cfg), str(run_dir)))
+    bar = _progress(len(todo), progress)
+    if backend == "local":
+        n = workers or os.cpu_count() or 1
+        ctx = mp.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx, max_tasks_per_child=1) as pool:
+            futs = [pool.submit(_run_one, c, d, hyperparams_file, command) for c, d in todo]
+            for fut in cf.as_completed(futs):
+                results.append(fut.result())
+                bar.update(1)
+    elif backend == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=1)(_run_one)
+        pending = [remote.remote(c, d, hyperparams_file, command) for c, d in todo]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            results.append(ray.get(done[0]))
+            bar.update(1)
+    else:
+        raise ValueError(f"Expected backend 'local' or 'ray', got {backend!r}")
+    bar.close()
+    return results
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="runs", unit="run")
+
+
+# ----------------------------------------------------------------- results
+def collect(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """One flat row per finished run under ``out/runs`` (config, train and eval metrics)."""
+    rows = []
+    for path in sorted(pathlib.Path(out, "runs").glob(f"*/{METRICS_FILE}")):
+        m = json.loads(path.read_text())
+        if m.get("status") != "ok":
+            continue
+        c = m["config"]
+        row = {
+            k: c[k]
+            for k in ("algo", "env_id", "shield", "disturbance", "alpha", "dynamics", "seed")
+        }
+        row.update({f"train_{k}": v for k, v in m["train"].items()})
+        row.update({f"eval_{k}": v for k, v in m.get("eval", {}).items()})
+        row["run_dir"] = str(path.parent)
+        rows.append(row)
+    return rows
+
+
+SUMMARY_METRICS = (
+    "eval_return_mean",
+    "eval_success_rate",
+    "eval_violation_episode_rate",
+    "eval_cost_rate",
+    "eval_violations_position_per_episode",
+    "eval_violations_velocity_per_episode",
+    "eval_violations_acceleration_per_episode",
+    "eval_intervention_rate",
+    "eval_mean_correction",
+    "train_cumulative_violation_steps",
+    "train_steps_per_second",
+)
+
+
+def summarize(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and std over seeds per (algo, env, shield, disturbance, alpha, dynamics)."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        key = (r["algo"], r["env_id"], r["shield"], r["disturbance"], r["alpha"], r["dynamics"])
+        groups.setdefault(key, []).append(r)
+    order = {s: i for i, s in enumerate(SHIELDS)}
+    out = []
+    for key in sorted(groups, key=lambda k: (k[0], k[1], order.get(k[2], 9), k[3:])):
+        rs = groups[key]
+        row = dict(
+            zip(("algo", "env_id", "shield", "disturbance", "alpha", "dynamics"), key, strict=True)
+        )
+        row["seeds"] = len(rs)
+        for m in SUMMARY_METRICS:
+            vals = [float(r[m]) for r in rs if m in r]
+            row[f"{m}_mean"] = float(np.mean(vals)) if vals else float("nan")
+            row[f"{m}_std"] = float(np.std(vals)) if vals else float("nan")
+        out.append(row)
+    return out
+
+
+def write_tables(out: str | os.PathLike[str]) -> tuple[pathlib.Path, pathlib.Path, pathlib.Path]:
+    """``results.csv`` (per run), ``summary.csv`` and ``summary.md`` (per shield) in ``out``."""
+    import csv
+
+    out = pathlib.Path(out)
+    rows = collect(out)
+    summary = summarize(rows)
+    paths = (out / "results.csv", out / "summary.csv", out / "summary.md")
+    for path, data in zip(paths[:2], (rows, summary), strict=True):
+        keys = (
+            sorted({k for r in data for k in r}, key=lambda k: (k not in data[0], k))
+            if data
+            else []
+        )
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(data)
+    lines = [
+        "| algo | env | shield | seeds | eval return | success | episodes with violation | cost rate "
+        "| pos. / vel. / acc. violations per episode | interventions | train violation steps | train steps/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+
+        def pm(m: str, fmt: str = ".2f", r: dict[str, Any] = r) -> str:
+            return f"{r[m + '_mean']:{fmt}} ± {r[m + '_std']:{fmt}}"
+
+        lines.append(
+            f"| {r['algo']} | {r['env_id'].split('/')[-1]} | {r['shield']} | {r['seeds']} "
+            f"| {pm('eval_return_mean')} | {pm('eval_success_rate')} | {pm('eval_violation_episode_rate')} "
+            f"| {pm('eval_cost_rate', '.3f')} | {r['eval_violations_position_per_episode_mean']:.1f} / "
+            f"{r['eval_violations_velocity_per_episode_mean']:.1f} / "
+            f"{r['eval_violations_acceleration_per_episode_mean']:.1f} | {pm('eval_intervention_rate')} "
+            f"| {pm('train_cumulative_violation_steps', '.0f')} | {pm('train_steps_per_second', '.0f')} |"
+        )
+    paths[2].write_text("\n".join(lines) + "\n")
+    return paths
+
+
+def _curves(
+    run_dirs: Sequence[str], column: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    import csv
+
+    series = []
+    for d in run_dirs:
+        path = pathlib.Path(d) / "progress.csv"
+        if not path.exists():
+            continue
+        with open(path) as f:
+            rows = list(csv.DictReader(f))
+        pts = [
+            (float(r["time/total_timesteps"]), float(r[column]))
+            for r in rows
+            if r.get(column) not in (None, "")
+        ]
+        if len(pts) >= 2:
+            series.append(np.array(pts))
+    if not series:
+        return None
+    x_max = min(s[-1, 0] for s in series)
+    grid = np.linspace(max(s[0, 0] for s in series), x_max, 50)
+    ys = np.stack([np.interp(grid, s[:, 0], s[:, 1]) for s in series])
+    return grid, ys.mean(axis=0), ys.std(axis=0)
+
+
+def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
+    """PNG figures in ``out``: learning curves (return, cumulative violations) and eval bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = pathlib.Path(out)
+    rows = collect(out)
+    files = []
+    combos = sorted({(r["algo"], r["env_id"]) for r in rows})
+    for algo, env_id in combos:
+        sub = [r for r in rows if r["algo"] == algo and r["env_id"] == env_id]
+        name = f"{algo}_{env_id.split('/')[-1]}"
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for shield in SHIELDS:
+            dirs = [r["run_dir"] for r in sub if r["shield"] == shield]
+            for ax, col in zip(
+                axes, ("rollout/ep_rew_mean", "safety/cumulative_violation_steps"), strict=True
+            ):
+                c = _curves(dirs, col)
+                if c is None:
+                    continue
+                x, m, s = c
+                ax.plot(x, m, label=shield)
+                ax.fill_between(x, m - s, m + s, alpha=0.2)
+        axes[0].set(
+            title=f"{algo.upper()} {env_id}: return", xlabel="env steps", ylabel="episode return"
+        )
+        axes[1].set(
+            title="cumulative violating steps", xlabel="env steps", ylabel="steps with a violation"
+        )
+        axes[0].legend()
+        fig.tight_layout()
+        path = out / f"learning_curves_{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+
+        summ = [s for s in summarize(sub)]
+        labels = [s["shield"] for s in summ]
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+        for ax, m, title in zip(
+            axes, ("eval_violation_episode_rate", "eval_return_mean"),
+            ("evaluation: episodes with a violation", "evaluation: return"), strict=True,
+        ):  # fmt: skip
+            ax.bar(
+                labels,
+                [s[m + "_mean"] for s in summ],
+                yerr=[s[m + "_std"] for s in summ],
+                capsize=4,
+            )
+            ax.set_title(title)
+        fig.suptitle(f"{algo.upper()} {env_id}")
+        fig.tight_layout()
+        path = out / f"eval_bars_{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+    return files

@@ -1,0 +1,337 @@
+"""One training run and one evaluation: envs with shield/disturbance, SB3, metrics, run folder."""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+
+from train.config import RunConfig, check_env_id
+
+__all__ = [
+    "SafetyCallback",
+    "evaluate_model",
+    "make_env_fn",
+    "package_versions",
+    "train_run",
+    "write_json_atomic",
+]
+
+METRICS_FILE = "metrics.json"
+ERROR_FILE = "error.json"
+
+
+def write_json_atomic(path: pathlib.Path, data: Mapping[str, Any]) -> None:
+    """Write JSON through a temporary file and ``os.replace`` (never a half-written file)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_jsonable))
+    os.replace(tmp, path)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a run depends on."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in (
+        "safe-joint-env",
+        "numpy",
+        "numba",
+        "gymnasium",
+        "mujoco",
+        "stable-baselines3",
+        "torch",
+    ):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def make_env_fn(
+    env_id: str,
+    shield: str,
+    disturbance: str,
+    alpha: float,
+    dynamics: str,
+    *,
+    monitor_dir: str | None = None,
+    rank: int = 0,
+) -> Callable[[], gym.Env]:
+    """A picklable env factory: disturbance inside the shield, monitors outside.
+
+    ``Monitor(JointLimitMonitor(JointLimitShield(AccelerationDisturbance(env))))``.
+    The disturbance bound is ``alpha * max_disturbance(limits, dt)``; ``nominal`` is the
+    viability shield with ``w_max = 0``, ``robust`` with ``w_max`` equal to the bound,
+    ``naive`` Eq. (2); every shield sees the same disturbance.
+    """
+
+    def thunk() -> gym.Env:
+        from stable_baselines3.common.monitor import Monitor
+
+        import envs  # noqa: F401 - registers the ids in this process
+        from safe_joint_env import (
+            AccelerationDisturbance,
+            JointLimitMonitor,
+            JointLimitShield,
+            max_disturbance,
+        )
+        from safe_joint_env.wrappers import EPISODE_KEYS
+
+        env = gym.make(env_id, dynamics=dynamics)
+        u = env.unwrapped
+        w = alpha * np.maximum(max_disturbance(u.joint_limits, u.dt), 0.0)
+        env = AccelerationDisturbance(env, w, disturbance)
+        if shield == "robust":
+            env = JointLimitShield(env, w_max=w)
+        elif shield == "nominal":
+            env = JointLimitShield(env, w_max=0.0)
+        elif shield == "naive":
+            env = JointLimitShield(env, method="naive")
+        env = JointLimitMonitor(env)
+        path = None if monitor_dir is None else os.path.join(monitor_dir, str(rank))
+        return Monitor(env, path, info_keywords=(*EPISODE_KEYS, "is_success"))
+
+    return thunk
+
+
+class SafetyCallback(BaseCallback):
+    """SB3 callback: safety metrics per rollout to the logger (TensorBoard, CSV).
+
+    Over the last ``window`` finished episodes: ``safety/violations_{position,velocity,
+    acceleration}`` per episode, ``safety/violation_episode_rate`` (share with any
+    violation), ``safety/success_rate``; since the last rollout: ``safety/cost_rate``
+    (violating steps / steps), ``safety/intervention_rate``, ``safety/mean_correction``;
+    cumulative ``safety/cumulative_violation_steps`` and ``safety/cumulative_cost``.
+    """
+
+    def __init__(self, window: int = 100) -> None:
+        super().__init__()
+        self.episodes: collections.deque[dict[str, float]] = collections.deque(maxlen=window)
+        self._steps = 0
+        self._cost = 0.0
+        self._interventions = 0
+        self._correction = 0.0
+        self.cumulative_violation_steps = 0
+        self.cumulative_cost = 0.0
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            self._steps += 1
+            c = float(info.get("cost", 0.0))
+            self._cost += c
+            self.cumulative_cost += c
+            self.cumulative_violation_steps += int(c > 0)
+            self._interventions += int(bool(info.get("shield_intervened", False)))
+            self._correction += float(info.get("shield_correction", 0.0))
+            if "episode_violation_steps" in info:
+                self.episodes.append(
+                    {
+                        "position": info["episode_violations_position"],
+                        "velocity": info["episode_violations_velocity"],
+                        "acceleration": info["episode_violations_acceleration"],
+                        "any": float(info["episode_violation_steps"] > 0),
+                        "success": float(bool(info.get("is_success", False))),
+                    }
+                )
+        return True
+
+    def _on_rollout_end(self) -> None:
+        rec = self.logger.record
+        if self.episodes:
+            for k in ("position", "velocity", "acceleration"):
+                rec(f"safety/violations_{k}", float(np.mean([e[k] for e in self.episodes])))
+            rec("safety/violation_episode_rate", float(np.mean([e["any"] for e in self.episodes])))
+            rec("safety/success_rate", float(np.mean([e["success"] for e in self.episodes])))
+        if self._steps:
+            rec("safety/cost_rate", self._cost / self._steps)
+            rec("safety/intervention_rate", self._interventions / self._steps)
+            rec("safety/mean_correction", self._correction / self._steps)
+        rec("safety/cumulative_violation_steps", self.cumulative_violation_steps)
+        rec("safety/cumulative_cost", self.cumulative_cost)
+        self._steps = 0
+        self._cost = 0.0
+        self._interventions = 0
+        self._correction = 0.0
+
+
+def _algo_class(algo: str) -> Any:
+    from stable_baselines3 import PPO, SAC
+
+    return {"ppo": PPO, "sac": SAC}[algo]
+
+
+def evaluate_model(
+    model: Any,
+    env_id: str,
+    *,
+    shield: str,
+    disturbance: str,
+    alpha: float,
+    dynamics: str,
+    episodes: int,
+    seed: int,
+    deterministic: bool = True,
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes of ``model`` under a shield/disturbance setting.
+
+    Returns:
+        Means and stds over episodes: return, success rate, violations per episode by
+        kind, share of episodes with any violation, cost rate (violating steps /
+        steps), shield intervention rate, mean correction; plus env steps/s.
+    """
+    env = make_env_fn(env_id, shield, disturbance, alpha, dynamics)()
+    rets, succ, viol = [], [], {k: [] for k in ("position", "velocity", "acceleration")}
+    any_v, steps, cost, interventions, correction = [], 0, 0.0, 0, 0.0
+    t0 = time.perf_counter()
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        done, ret = False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=deterministic)
+            obs, r, term, trunc, info = env.step(action)
+            ret += float(info.get("reward_task", r))
+            steps += 1
+            cost += info["cost"]
+            interventions += int(bool(info.get("shield_intervened", False)))
+            correction += float(info.get("shield_correction", 0.0))
+            done = term or trunc
+        rets.append(ret)
+        succ.append(float(bool(info.get("is_success", False))))
+        for k in viol:
+            viol[k].append(info[f"episode_violations_{k}"])
+        any_v.append(float(info["episode_violation_steps"] > 0))
+    wall = time.perf_counter() - t0
+    env.close()
+    out: dict[str, Any] = {
+        "episodes": episodes,
+        "return_mean": float(np.mean(rets)) if rets else float("nan"),
+        "return_std": float(np.std(rets)) if rets else float("nan"),
+        "success_rate": float(np.mean(succ)) if succ else float("nan"),
+        "violation_episode_rate": float(np.mean(any_v)) if any_v else float("nan"),
+        "cost_rate": cost / steps if steps else float("nan"),
+        "intervention_rate": interventions / steps if steps else float("nan"),
+        "mean_correction": correction / steps if steps else float("nan"),
+        "steps": steps,
+        "steps_per_second": steps / wall if wall > 0 else float("nan"),
+    }
+    for k, v in viol.items():
+        out[f"violations_{k}_per_episode"] = float(np.mean(v)) if v else float("nan")
+    return out
+
+
+def train_run(
+    config: RunConfig,
+    out_dir: str | os.PathLike[str],
+    *,
+    hyperparams_file: str | None = None,
+    command: str | None = None,
+    progress_bar: bool = False,
+) -> dict[str, Any]:
+    """Train one agent; write the run folder; return its metrics.
+
+    The folder gets ``config.yaml`` (resolved), ``command.txt``, ``versions.json``,
+    ``model.zip``, ``progress.csv`` and TensorBoard logs (``tb/``), SB3 monitor CSVs
+    (``monitor/``) and, last and atomically, ``metrics.json`` (training and evaluation
+    metrics). A failure writes ``error.json`` and re-raises.
+    """
+    import torch
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    check_env_id(config.env_id)
+    run_dir = pathlib.Path(out_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolved = config.resolved(hyperparams_file)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    (run_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
+    write_json_atomic(run_dir / "versions.json", package_versions())
+    (run_dir / ERROR_FILE).unlink(missing_ok=True)
+    try:
+        torch.set_num_threads(1)
+        monitor_dir = run_dir / "monitor"
+        monitor_dir.mkdir(exist_ok=True)
+        fns = [
+            make_env_fn(
+                config.env_id,
+                config.shield,
+                config.disturbance,
+                config.alpha,
+                config.dynamics,
+                monitor_dir=str(monitor_dir),
+                rank=i,
+            )
+            for i in range(resolved["n_envs"])
+        ]
+        venv = DummyVecEnv(fns)
+        venv.seed(config.seed)
+        algo_cls = _algo_class(config.algo)
+        model = algo_cls(
+            resolved["policy"],
+            venv,
+            seed=config.seed,
+            device=config.device,
+            verbose=0,
+            **resolved["algo_kwargs"],
+        )
+        model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
+        callback = SafetyCallback()
+        t0 = time.perf_counter()
+        model.learn(
+            total_timesteps=resolved["n_timesteps"], callback=callback, progress_bar=progress_bar
+        )
+        wall = time.perf_counter() - t0
+        model.save(run_dir / "model.zip")
+        venv.close()
+        metrics: dict[str, Any] = {
+            "status": "ok",
+            "run": config.name,
+            "config": resolved,
+            "train": {
+                "timesteps": int(model.num_timesteps),
+                "wall_seconds": wall,
+                "steps_per_second": model.num_timesteps / wall,
+                "cumulative_violation_steps": callback.cumulative_violation_steps,
+                "cumulative_cost": callback.cumulative_cost,
+            },
+        }
+        if config.eval_episodes:
+            metrics["eval"] = evaluate_model(
+                model, config.env_id, shield=config.shield, disturbance=config.disturbance,
+                alpha=config.alpha, dynamics=config.dynamics, episodes=config.eval_episodes,
+                seed=10_000 + config.seed,
+            )  # fmt: skip
+        write_json_atomic(run_dir / METRICS_FILE, metrics)
+        return metrics
+    except Exception as exc:
+        write_json_atomic(
+            run_dir / ERROR_FILE,
+            {
+                "status": "failed",
+                "run": config.name,
+                "error": repr(exc),
+                "traceback": traceback.format_exc(),
+            },
+        )
+        raise
