@@ -5,17 +5,22 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint format bench install clean
+.PHONY: demo paper test lint format bench install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
-	$(PY) -m pip install -e ".[envs,train,dev]"
+	$(PY) -m pip install -e ".[envs,train,ray,dev]"
 	touch $(STAMP)
 
 install: $(STAMP)
 
+# The main job: PPO on PlanarReach with the four shields (none, naive, nominal, robust).
 demo: $(STAMP)
+	$(PY) -m train compare --preset quick --out runs/quick
+
+# The paper's single-joint and Baxter tests: violations per method.
+paper: $(STAMP)
 	$(PY) -m safe_joint_env.demo
 
 # pytest exits with 5 when it collects no tests: that is not a failure of the suite.
@@ -33,7 +38,10 @@ format: $(STAMP)
 	$(PY) -m ruff check --fix .
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_core.py
+	$(PY) -m benchmarks.bench_core
+	$(PY) -m benchmarks.bench_envs
+	$(PY) -m benchmarks.bench_shield
+	$(PY) -m benchmarks.bench_train
 
 clean:
 	rm -rf $(VENV) build *.egg-info

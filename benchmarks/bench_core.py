@@ -3,7 +3,7 @@
 Prints, in one run: (a) median latency of one call for 7 joints (object and
 functional forms), (b) ns per joint for a batch of 10^6 x 7 states, (c) the same
 for a plain per-joint Python loop over the algorithm (the shape of the paper's
-code) as the baseline, and the ratios. Usage: ``python benchmarks/bench_core.py``.
+code) as the baseline, and the ratios. Usage: ``python -m benchmarks.bench_core``.
 """
 
 from __future__ import annotations

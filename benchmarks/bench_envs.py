@@ -3,7 +3,7 @@
 For every env: median time of ``env.unwrapped.step(action)`` in kinematic and
 torque mode, and, on the same compiled model, a bare ``mj_kinematics`` and the
 bare physics the torque mode runs (``frame_skip`` x ``mj_step``). Usage:
-``MUJOCO_GL=egl python benchmarks/bench_envs.py``.
+``MUJOCO_GL=egl python -m benchmarks.bench_envs``.
 """
 
 from __future__ import annotations

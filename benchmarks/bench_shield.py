@@ -2,7 +2,7 @@
 
 Prints medians, in one run: the bare env step, the shielded step and their
 difference; and for a SyncVectorEnv of 64 PandaReach envs, the bare vector step and
-the vector-shielded one, per sub-env. Usage: ``python benchmarks/bench_shield.py``.
+the vector-shielded one, per sub-env. Usage: ``python -m benchmarks.bench_shield``.
 """
 
 from __future__ import annotations

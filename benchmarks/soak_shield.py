@@ -4,7 +4,7 @@ Kinematic mode, robust shield at w_max = max_disturbance, disturbance bound equa
 to it; the agent and the disturbance kind change every episode (random, +1, -1,
 push-along-motion agents; uniform, constant +-, adversarial disturbances).
 Prints the continuous-time violation count per env. Usage:
-``python benchmarks/soak_shield.py [--steps 1000000]``.
+``python -m benchmarks.soak_shield [--steps 1000000]``.
 """
 
 from __future__ import annotations

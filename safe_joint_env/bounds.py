@@ -31,6 +31,8 @@ __all__ = [
 
 Method = Literal["viability", "naive"]
 METHODS: tuple[str, ...] = ("viability", "naive")
+DisturbanceBound = Literal["paper", "multistep"]
+BOUNDS: tuple[str, ...] = ("paper", "multistep")
 
 #: Relative slack when comparing ``w_max`` with :func:`max_disturbance` (rounding of
 #: e.g. ``ddq_max / 3`` against ``ddq_max * (1 / 3)``).
@@ -102,17 +104,32 @@ def _check_dt(dt: object) -> float:
     return dt
 
 
-def max_disturbance(limits: JointLimits, dt: float) -> NDArray[np.float64]:
+def max_disturbance(
+    limits: JointLimits, dt: float, *, bound: DisturbanceBound = "paper"
+) -> NDArray[np.float64]:
     """Largest disturbance bound for which the guarantees hold, per joint (rad/s^2).
 
-    ``min(alpha_1, alpha_2, 1/3) * ddq_max`` with Eq. (23)-(25) (errata 4: the
-    velocity limit in alpha_2's numerator), where
+    ``bound="paper"``: ``min(alpha_1, alpha_2, 1/3) * ddq_max``, Eq. (23)-(25) (errata 4:
+    the velocity limit in alpha_2's numerator), where
 
     - ``alpha_1 = (q_r - dt^2 ddq_max) / (q_r + dt^2 ddq_max)``, ``q_r = q_max - q_min``
       (1 for an infinite position range),
     - ``alpha_2 = (dq_max - dt ddq_max) / (dt ddq_max)``.
 
-    Up to this bound the discrete-time robust kernel equals the continuous-time one,
+    ``bound="multistep"``: ``min(alpha_1, alpha_2) * ddq_max`` (capped below
+    ``ddq_max``). The paper's 1/3 only comes from assuming that the worst-case recovery
+    from ``(q_max, 0)`` turns the velocity positive within 3 steps. Over as many steps
+    as it takes: after one step at ``-ddq_max`` with ``w = -w_max``
+    (``q_1 = q_max - dt^2 (ddq_max + w)/2``, ``dq_1 = -dt (ddq_max + w)``), the recovery
+    commands ``+ddq_max`` under ``w = -w_max`` at every step, so the acceleration stays
+    ``ddq_max - w`` across steps and the trajectory is one parabola; its exact
+    continuous-time minimum is ``q_1 - dq_1^2 / (2 (ddq_max - w))
+    = q_max - dt^2 ddq_max (ddq_max + w) / (ddq_max - w)``: Eq. (20)-(21) again, for
+    any number of steps, so alpha_1 and alpha_2 (the first step's velocity, Eq. 14)
+    are the only conditions. Validated by dense sampling (README, tests): no empty
+    box up to this bound, empty boxes 2 % past it.
+
+    Up to the bound the discrete-time robust kernel equals the continuous-time one,
     so every state of :func:`is_viable` has a non-empty box. A negative value means
     that even the nominal method (``w_max = 0``) has no guarantee: the range or the
     velocity limit is too small for this ``dt``.
@@ -120,6 +137,7 @@ def max_disturbance(limits: JointLimits, dt: float) -> NDArray[np.float64]:
     Args:
         limits: Joint limits of n joints.
         dt: Control period, s.
+        bound: ``"paper"`` (Eq. 25) or ``"multistep"`` (without the 1/3 assumption).
 
     Returns:
         Array of shape (n,), rad/s^2.
@@ -128,19 +146,30 @@ def max_disturbance(limits: JointLimits, dt: float) -> NDArray[np.float64]:
         >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
         >>> max_disturbance(lim, 0.1)  # = ddq_max / 3
         array([3.33333333])
+        >>> max_disturbance(lim, 0.1, bound="multistep")  # alpha_1 = 3.9 / 4.1
+        array([9.51219512])
     """
     limits = _check_limits(limits)
     dt = _check_dt(dt)
+    if bound not in BOUNDS:
+        raise SafeJointError(f"Expected bound to be one of {BOUNDS}, got {bound!r}")
     ddq = limits.ddq_max
     q_r = limits.q_max - limits.q_min
     k = dt * dt * ddq
     with np.errstate(invalid="ignore"):
         alpha_1 = np.where(np.isinf(q_r), 1.0, (q_r - k) / (q_r + k))
     alpha_2 = (limits.dq_max - dt * ddq) / (dt * ddq)
-    return np.minimum(np.minimum(alpha_1, alpha_2), 1.0 / 3.0) * ddq
+    alpha = np.minimum(alpha_1, alpha_2)
+    if bound == "paper":
+        alpha = np.minimum(alpha, 1.0 / 3.0)
+    else:
+        alpha = np.minimum(alpha, 1.0 - 1e-9)  # braking capability ddq_max - w stays > 0
+    return alpha * ddq
 
 
-def _check_w_max(w_max: ArrayLike, limits: JointLimits, dt: float | None) -> NDArray[np.float64]:
+def _check_w_max(
+    w_max: ArrayLike, limits: JointLimits, dt: float | None, bound: str = "paper"
+) -> NDArray[np.float64]:
     try:
         w = np.asarray(w_max, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -165,13 +194,13 @@ def _check_w_max(w_max: ArrayLike, limits: JointLimits, dt: float | None) -> NDA
                     f"got w_max={w[j]}, ddq_max={limits.ddq_max[j]}"
                 )
         return w
-    w_adm = max_disturbance(limits, dt)
+    w_adm = max_disturbance(limits, dt, bound=bound)  # type: ignore[arg-type]
     for j in range(n):
         if w[j] > w_adm[j] + _W_RTOL * limits.ddq_max[j]:
             raise DisturbanceError(
                 f"w_max={w[j]} rad/s^2 exceeds the admissible maximum "
                 f"max_disturbance={w_adm[j]:.6g} rad/s^2 for {limits.label(j)} at dt={dt} s "
-                "(Eq. 23-25): beyond it the guarantee is void"
+                f"(bound={bound!r}, Eq. 23-25): beyond it the guarantee is void"
             )
     return w
 
@@ -229,6 +258,8 @@ class AccelerationBounds:
             method of Del Prete (RA-L 2018).
         method: ``"viability"`` (the paper's method) or ``"naive"`` (Eq. 2; a
             positive ``w_max`` tightens its terms by ``w_max``).
+        bound: Which :func:`max_disturbance` limits ``w_max``: ``"paper"`` (Eq. 25) or
+            ``"multistep"`` (the larger bound without the 1/3 assumption).
 
     Raises:
         TypeError: ``limits`` is not a JointLimits or ``dt`` is not a number.
@@ -243,7 +274,7 @@ class AccelerationBounds:
         True
     """
 
-    __slots__ = ("_dt", "_limits", "_method", "_naive", "_params", "_w_max")
+    __slots__ = ("_bound", "_dt", "_limits", "_method", "_naive", "_params", "_w_max")
 
     def __init__(
         self,
@@ -251,6 +282,8 @@ class AccelerationBounds:
         dt: float,
         w_max: ArrayLike = 0.0,
         method: Method = "viability",
+        *,
+        bound: DisturbanceBound = "paper",
     ) -> None:
         self._limits = _check_limits(limits)
         self._dt = _check_dt(dt)
@@ -258,7 +291,10 @@ class AccelerationBounds:
             raise SafeJointError(f"Expected method to be one of {METHODS}, got {method!r}")
         self._method = method
         self._naive = method == "naive"
-        self._w_max = _check_w_max(w_max, limits, self._dt)
+        if bound not in BOUNDS:
+            raise SafeJointError(f"Expected bound to be one of {BOUNDS}, got {bound!r}")
+        self._bound = bound
+        self._w_max = _check_w_max(w_max, limits, self._dt, bound)
         self._w_max.setflags(write=False)
         self._params = np.ascontiguousarray(
             np.stack([limits.q_min, limits.q_max, limits.dq_max, limits.ddq_max, self._w_max])
@@ -363,7 +399,13 @@ class AccelerationBounds:
         )
 
     def __reduce__(self) -> tuple[object, ...]:
-        return (AccelerationBounds, (self._limits, self._dt, self._w_max, self._method))
+        return (_rebuild, (self._limits, self._dt, self._w_max, self._method, self._bound))
+
+
+def _rebuild(
+    limits: JointLimits, dt: float, w_max: NDArray, method: str, bound: str
+) -> AccelerationBounds:
+    return AccelerationBounds(limits, dt, w_max, method, bound=bound)  # type: ignore[arg-type]
 
 
 def _w_key(w_max: ArrayLike) -> object:
@@ -380,19 +422,25 @@ _CACHE: dict[tuple[object, ...], AccelerationBounds] = {}
 _CACHE_MAX = 64
 
 
-def _get(limits: JointLimits, dt: float, w_max: ArrayLike, method: str) -> AccelerationBounds:
+def _get(
+    limits: JointLimits, dt: float, w_max: ArrayLike, method: str, bound: str = "paper"
+) -> AccelerationBounds:
     """An :class:`AccelerationBounds` for these arguments, reused across calls."""
     key_w = _w_key(w_max)
+
+    def build() -> AccelerationBounds:
+        return AccelerationBounds(limits, dt, w_max, method, bound=bound)  # type: ignore[arg-type]
+
     if not isinstance(dt, (float, int, np.floating)) or isinstance(dt, bool):
-        return AccelerationBounds(limits, dt, w_max, method)  # raises the TypeError
+        return build()  # raises the TypeError
     try:
-        key = (limits, float(dt), key_w, method)
+        key = (limits, float(dt), key_w, method, bound)
         hit = _CACHE.get(key)
     except TypeError:  # unhashable or non-numeric: let the constructor raise
-        return AccelerationBounds(limits, dt, w_max, method)  # type: ignore[arg-type]
+        return build()
     if hit is not None and key_w is not None:
         return hit
-    obj = AccelerationBounds(limits, dt, w_max, method)  # type: ignore[arg-type]
+    obj = build()
     if key_w is not None:
         if len(_CACHE) >= _CACHE_MAX:
             _CACHE.pop(next(iter(_CACHE)))
@@ -407,6 +455,8 @@ def acc_bounds(
     dt: float,
     w_max: ArrayLike = 0.0,
     method: Method = "viability",
+    *,
+    bound: DisturbanceBound = "paper",
 ) -> AccBounds:
     """Box of commanded joint accelerations that keeps the joints safe (Alg. 3-4).
 
@@ -421,6 +471,7 @@ def acc_bounds(
         w_max: Disturbance bound, rad/s^2, scalar or (n,), at most
             :func:`max_disturbance`. ``0`` is the nominal method.
         method: ``"viability"`` (Alg. 3 + Alg. 4) or ``"naive"`` (Eq. 2).
+        bound: ``"paper"`` or ``"multistep"``: which :func:`max_disturbance` caps ``w_max``.
 
     Returns:
         ``AccBounds(lower, upper)`` of the state's shape, rad/s^2.
@@ -436,7 +487,7 @@ def acc_bounds(
         >>> lower, upper
         (array([-10.]), array([10.]))
     """
-    return _get(limits, dt, w_max, method)(q, dq)
+    return _get(limits, dt, w_max, method, bound)(q, dq)
 
 
 def acc_bounds_detail(
@@ -446,6 +497,8 @@ def acc_bounds_detail(
     dt: float,
     w_max: ArrayLike = 0.0,
     method: Method = "viability",
+    *,
+    bound: DisturbanceBound = "paper",
 ) -> BoundsDetail:
     """Like :func:`acc_bounds`, plus the active constraint of each side and the flags.
 
@@ -455,7 +508,7 @@ def acc_bounds_detail(
         >>> Constraint(int(d.active_upper[0])).name
         'VELOCITY'
     """
-    return _get(limits, dt, w_max, method).detail(q, dq)
+    return _get(limits, dt, w_max, method, bound).detail(q, dq)
 
 
 def is_viable(

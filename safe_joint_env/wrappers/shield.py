@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env import _kernel
-from safe_joint_env.bounds import AccelerationBounds, Constraint, Method
+from safe_joint_env.bounds import AccelerationBounds, Constraint, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._common import LinearActionMap, StateFn, resolve_joint_access
 
@@ -49,6 +49,7 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``k * sum(((applied - proposed) / ddq_max)^2)``.
         on_invalid_action: ``"raise"`` (``ValueError``) or ``"brake"`` (apply the box's
             strongest deceleration) for a non-finite action.
+        bound: ``"paper"`` or ``"multistep"``: which ``max_disturbance`` caps ``w_max``.
 
     ``info`` keys added on every step (arrays have shape (n,)):
         ``shield_acc_proposed``, ``shield_acc_applied``, ``shield_lower``,
@@ -85,6 +86,7 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         acc_to_action: Callable[[NDArray[np.float64]], ArrayLike] | None = None,
         intervention_penalty: float = 0.0,
         on_invalid_action: Literal["raise", "brake"] = "raise",
+        bound: DisturbanceBound = "paper",
     ) -> None:
         if not isinstance(env.action_space, gym.spaces.Box):
             raise TypeError(
@@ -104,6 +106,7 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             acc_to_action=acc_to_action,
             intervention_penalty=intervention_penalty,
             on_invalid_action=on_invalid_action,
+            bound=bound,
         )
         gym.Wrapper.__init__(self, env)
         if projection not in PROJECTIONS:
@@ -128,7 +131,7 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"Expected the action space to have shape ({n},) (one acceleration per joint), "
                 f"got {shape}"
             )
-        self.bounds = AccelerationBounds(self.joint_limits, self.dt, w_max, method)
+        self.bounds = AccelerationBounds(self.joint_limits, self.dt, w_max, method, bound=bound)
         self.projection: Projection = projection
         self.intervention_penalty = float(intervention_penalty)
         self.on_invalid_action = on_invalid_action

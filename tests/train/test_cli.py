@@ -1,0 +1,149 @@
+"""Subprocess smoke tests of `python -m train` (a few hundred steps into tmp_path)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+TINY = ["--hyperparams", "n_steps=64", "batch_size=32", "n_epochs=1"]
+
+
+def run(*args, check=True, timeout=300):
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    out = subprocess.run(
+        [sys.executable, "-m", "train", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
+    if check and out.returncode != 0:
+        raise AssertionError(f"exit {out.returncode}\n{out.stdout}\n{out.stderr}")
+    return out
+
+
+def test_train_writes_the_run_folder(tmp_path):
+    d = tmp_path / "run"
+    run("train", "--algo", "ppo", "--env", "SafeJoint/SingleJoint-v0", "--shield", "robust", "--timesteps", "256",
+        "--n-envs", "2", "--eval-episodes", "2", "--seed", "3", "--out", str(d), "--no-progress", *TINY)  # fmt: skip
+    for f in (
+        "config.yaml",
+        "command.txt",
+        "versions.json",
+        "model.zip",
+        "progress.csv",
+        "metrics.json",
+    ):
+        assert (d / f).is_file(), f
+    assert list(d.glob("events.out.tfevents*")), "no TensorBoard log"
+    assert list((d / "monitor").glob("*.monitor.csv"))
+    cfg = yaml.safe_load((d / "config.yaml").read_text())
+    assert cfg["seed"] == 3 and cfg["n_envs"] == 2 and cfg["algo_kwargs"]["n_steps"] == 64
+    assert (
+        "python" in (d / "command.txt").read_text()
+        and "--timesteps 256" in (d / "command.txt").read_text()
+    )
+    versions = json.loads((d / "versions.json").read_text())
+    assert versions["torch"].startswith("2.13.0")
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["status"] == "ok" and m["train"]["timesteps"] >= 256
+    assert m["train"]["cumulative_violation_steps"] == 0  # robust shield, kinematic
+    ev = m["eval"]
+    assert ev["episodes"] == 2 and ev["steps"] == 100
+    assert ev["violation_episode_rate"] == 0.0 and ev["cost_rate"] == 0.0
+    assert 0.0 <= ev["intervention_rate"] <= 1.0 and ev["steps_per_second"] > 0
+    header = (d / "progress.csv").read_text().splitlines()[0]
+    assert "safety/cost_rate" in header and "safety/cumulative_violation_steps" in header
+
+
+def test_sac_train_and_evaluate_under_another_setting(tmp_path):
+    d = tmp_path / "sac"
+    run("train", "--algo", "sac", "--env", "SafeJoint/SingleJoint-v0", "--shield", "none", "--timesteps", "200",
+        "--eval-episodes", "1", "--out", str(d), "--no-progress",
+        "--hyperparams", "learning_starts=100", "batch_size=32")  # fmt: skip
+    out = tmp_path / "eval.json"
+    res = run("evaluate", "--model", str(d / "model.zip"), "--shield", "robust", "--disturbance", "adversarial",
+              "--episodes", "2", "--out", str(out))  # fmt: skip
+    m = json.loads(out.read_text())
+    assert (
+        m["shield"] == "robust"
+        and m["disturbance"] == "adversarial"
+        and m["env_id"] == "SafeJoint/SingleJoint-v0"
+    )
+    assert m["eval"]["episodes"] == 2 and m["eval"]["violation_episode_rate"] == 0.0
+    assert json.loads(res.stdout)["eval"]["steps"] == 100
+
+
+def test_compare_writes_tables_and_figures_and_resumes(tmp_path):
+    out = tmp_path / "cmp"
+    args = ["compare", "--envs", "SafeJoint/SingleJoint-v0", "--shields", "none", "robust", "--timesteps", "128",
+            "--eval-episodes", "1", "--workers", "2", "--out", str(out), "--no-progress", *TINY, "n_envs=2"]  # fmt: skip
+    first = run(*args)
+    assert "2 (0 already finished, 0 failed)" in first.stdout
+    for f in ("results.csv", "summary.csv", "summary.md", "command.txt",
+              "learning_curves_ppo_SingleJoint-v0.png", "eval_bars_ppo_SingleJoint-v0.png"):  # fmt: skip
+        assert (out / f).is_file(), f
+    summary = (out / "summary.md").read_text()
+    assert (
+        "| ppo | SingleJoint-v0 | none |" in summary
+        and "| ppo | SingleJoint-v0 | robust |" in summary
+    )
+    second = run(*args)
+    assert "2 (2 already finished, 0 failed)" in second.stdout
+
+
+def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path):
+    out = tmp_path / "cmp"
+    # batch_size=0 makes PPO fail at construction; the other run must still finish.
+    res = run("compare", "--envs", "SafeJoint/SingleJoint-v0", "--shields", "robust", "--seeds", "0",
+              "--timesteps", "64", "--eval-episodes", "0", "--workers", "1", "--out", str(out), "--no-progress",
+              "--hyperparams", "n_steps=64", "batch_size=0", "n_envs=1", check=False)  # fmt: skip
+    assert res.returncode == 1 and "FAILED" in res.stderr
+    err = json.loads(next(out.glob("runs/*/error.json")).read_text())
+    assert err["status"] == "failed" and "batch_size" in err["traceback"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["train", "--env", "SafeJoint/PlanarRech-v0"],
+            "Unknown env id 'SafeJoint/PlanarRech-v0'; did you mean 'SafeJoint/PlanarReach-v0'",
+        ),
+        (["train", "--alpha", "1.5"], "alpha (fraction of max_disturbance) in [0, 1], got 1.5"),
+        (
+            ["train", "--hyperparams", "batch_size"],
+            "Expected a hyperparameter override key=value, got 'batch_size'",
+        ),
+        (["train", "--hyperparams", "x=[1,"], "Cannot parse the value of 'x'"),
+        (["evaluate", "--model", "nowhere.zip"], "No model at nowhere.zip"),
+    ],
+)
+def test_configuration_errors_exit_2_with_a_message(args, message):
+    res = run(*args, check=False)
+    assert res.returncode == 2
+    assert message in res.stderr
+
+
+def test_bad_hyperparams_file(tmp_path):
+    f = tmp_path / "hp.yml"
+    f.write_text("- just\n- a list\n")
+    res = run("train", "--hyperparams-file", str(f), check=False)
+    assert res.returncode == 2 and "to hold a mapping keyed by env id" in res.stderr
+    f.write_text("default: {n_steps: [\n")
+    res = run("train", "--hyperparams-file", str(f), check=False)
+    assert res.returncode == 2 and "Cannot read hyperparameters" in res.stderr
+
+
+@pytest.mark.slow
+def test_ray_backend_on_a_local_instance(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    res = run("compare", "--backend", "ray", "--envs", "SafeJoint/SingleJoint-v0", "--shields", "none", "robust",
+              "--timesteps", "64", "--eval-episodes", "1", "--out", str(out), "--no-progress",
+              "--hyperparams", "n_steps=64", "batch_size=32", "n_epochs=1", "n_envs=1", timeout=600)  # fmt: skip
+    assert "2 (0 already finished, 0 failed)" in res.stdout
+    assert len(list(out.glob("runs/*/metrics.json"))) == 2

@@ -1,0 +1,49 @@
+import pytest
+
+from train.config import ConfigError, RunConfig, load_hyperparams, parse_overrides
+
+
+def test_default_then_env_entry():
+    hp = load_hyperparams("ppo", "SafeJoint/PandaReach-v0")
+    assert hp["n_timesteps"] == 200000 and hp["policy_kwargs"] == {"net_arch": [128, 128]}
+    assert hp["n_steps"] == 512  # from default
+    assert load_hyperparams("ppo", "Pendulum-v1")["n_timesteps"] == 100000  # default only
+
+
+def test_overrides_are_yaml_values_never_eval():
+    o = parse_overrides(
+        ["batch_size=64", "policy_kwargs={net_arch: [32, 32]}", "lr=3e-4", "cmd=__import__('os')"]
+    )
+    assert o["batch_size"] == 64 and o["policy_kwargs"] == {"net_arch": [32, 32]}
+    assert o["cmd"] == "__import__('os')"  # a plain string, not evaluated
+
+
+def test_resolved_merges_file_overrides_and_cli():
+    cfg = RunConfig(
+        algo="sac", env_id="SafeJoint/PandaReach-v0", timesteps=500, hyperparams={"batch_size": 64}
+    )
+    r = cfg.resolved()
+    assert (
+        r["n_timesteps"] == 500
+        and r["algo_kwargs"]["batch_size"] == 64
+        and r["algo_kwargs"]["tau"] == 0.02
+    )
+    assert "n_timesteps" not in r["algo_kwargs"] and r["policy"] == "MlpPolicy"
+    assert cfg.name == "sac_PandaReach-v0_robust_uniform_a1_kinematic_s0"
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"algo": "td3"}, "algo to be one of"),
+        ({"shield": "magic"}, "shield to be one of"),
+        ({"disturbance": "pink"}, "disturbance to be one of"),
+        ({"dynamics": "pd"}, "dynamics to be one of"),
+        ({"alpha": -0.1}, r"alpha \(fraction of max_disturbance\) in \[0, 1\]"),
+        ({"timesteps": 0}, "timesteps > 0"),
+    ],
+)
+def test_run_config_validation(kw, msg):
+    args = {"algo": "ppo", "env_id": "SafeJoint/PlanarReach-v0", **kw}
+    with pytest.raises(ConfigError, match=msg):
+        RunConfig(**args)
