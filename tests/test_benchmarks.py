@@ -1,0 +1,26 @@
+"""The benchmark report runs end to end (small sizes; the figures are not asserted)."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.slow
+def test_benchmark_report_quick(tmp_path):
+    out = tmp_path / "report.md"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    subprocess.run(
+        [sys.executable, "-m", "benchmarks.report", "--quick", "--out", str(out)],
+        check=True, capture_output=True, text=True, env=env, timeout=900,
+    )  # fmt: skip
+    text = out.read_text()
+    for heading in (
+        "Core benchmark",
+        "Env step benchmark",
+        "Shield overhead",
+        "Training throughput",
+    ):
+        assert heading in text
+    assert "ratio robust / none" in text and "machine:" in text
