@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: demo paper test lint format bench install clean
+.PHONY: demo paper figures test lint format bench report install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -22,6 +22,10 @@ demo: $(STAMP)
 # The paper's single-joint and Baxter tests: violations per method.
 paper: $(STAMP)
 	$(PY) -m safe_joint_env.demo
+
+# Every figure and table of the paper, into results/paper.
+figures: $(STAMP)
+	$(PY) -m safe_joint_env.reproduce --out results/paper
 
 # pytest exits with 5 when it collects no tests: that is not a failure of the suite.
 test: $(STAMP)
@@ -42,6 +46,10 @@ bench: $(STAMP)
 	$(PY) -m benchmarks.bench_envs
 	$(PY) -m benchmarks.bench_shield
 	$(PY) -m benchmarks.bench_train
+
+# All benchmarks into one markdown report (results/benchmarks/report.md).
+report: $(STAMP)
+	$(PY) -m benchmarks.report
 
 clean:
 	rm -rf $(VENV) build *.egg-info
