@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="YAML keyed by env id (default: train/configs/<algo>.yml)",
     )
+    t.add_argument("--train-on-applied", action="store_true",
+                   help="SAC only: store the shield's applied action in the replay buffer")  # fmt: skip
     t.add_argument("--out", default=None, help="run folder (default: runs/<run name>)")
     t.add_argument("--no-progress", action="store_true")
 
@@ -105,7 +107,7 @@ def cmd_train(args: argparse.Namespace, command: str) -> int:
         algo=args.algo, env_id=args.env, shield=args.shield, disturbance=args.disturbance,
         alpha=args.alpha, dynamics=args.dynamics, seed=args.seed, timesteps=args.timesteps,
         n_envs=args.n_envs, hyperparams=parse_overrides(args.hyperparams),
-        eval_episodes=args.eval_episodes,
+        eval_episodes=args.eval_episodes, train_on_applied=args.train_on_applied,
     )  # fmt: skip
     cfg.resolved(args.hyperparams_file)  # fail early on a bad file
     out = args.out or os.path.join("runs", cfg.name)
@@ -127,6 +129,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     cfg_path = model_path.parent / "config.yaml"
     run_cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
     algo = run_cfg.get("algo")
+    applied = bool(run_cfg.get("train_on_applied", False))
     if algo is None:
         raise ConfigError(f"{cfg_path} is missing: cannot tell the algorithm of {model_path}")
     env_id = check_env_id(args.env or run_cfg["env_id"])
@@ -134,7 +137,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
                for k, d in (("shield", "robust"), ("disturbance", "uniform"), ("alpha", 1.0),
                             ("dynamics", "kinematic"))}  # fmt: skip
     RunConfig(algo=algo, env_id=env_id, **setting)  # validates the setting
-    model = _algo_class(algo).load(model_path, device="cpu")
+    model = _algo_class(algo, applied).load(model_path, device="cpu")
     metrics = evaluate_model(model, env_id, episodes=args.episodes, seed=args.seed,
                              deterministic=not args.stochastic, **setting)  # fmt: skip
     result = {
@@ -164,7 +167,7 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
         alpha=args.alpha, dynamics=args.dynamics,
         timesteps=args.timesteps if args.timesteps is not None else preset["timesteps"],
         eval_episodes=args.eval_episodes if args.eval_episodes is not None else preset["eval_episodes"],
-        hyperparams=parse_overrides(args.hyperparams),
+        hyperparams=parse_overrides(args.hyperparams), train_on_applied=args.train_on_applied,
     )  # fmt: skip
     for cfg in sweep.configs():
         cfg.resolved(args.hyperparams_file)  # fail early on a bad file or option

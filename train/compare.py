@@ -55,6 +55,7 @@ class Sweep:
     timesteps: int | None = None
     eval_episodes: int = 20
     hyperparams: dict[str, Any] = dataclasses.field(default_factory=dict)
+    train_on_applied: bool = False
 
     def configs(self) -> list[RunConfig]:
         """The run configurations, in a stable order."""
@@ -70,6 +71,7 @@ class Sweep:
                 timesteps=self.timesteps,
                 eval_episodes=self.eval_episodes,
                 hyperparams=dict(self.hyperparams),
+                train_on_applied=self.train_on_applied and a == "sac",
             )
             for a in self.algos
             for e in self.envs

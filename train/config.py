@@ -116,8 +116,13 @@ class RunConfig:
     hyperparams: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     eval_episodes: int = 20
     device: str = "cpu"
+    train_on_applied: bool = False
 
     def __post_init__(self) -> None:
+        if self.train_on_applied and self.algo != "sac":
+            raise ConfigError(
+                "train_on_applied needs an off-policy algo (sac): PPO's log-probs are of its own actions"
+            )
         if self.algo not in ALGOS:
             raise ConfigError(f"Expected algo to be one of {ALGOS}, got {self.algo!r}")
         if self.shield not in SHIELDS:
@@ -143,7 +148,8 @@ class RunConfig:
     def name(self) -> str:
         """Folder name of the run."""
         env = self.env_id.split("/")[-1]
-        return f"{self.algo}_{env}_{self.shield}_{self.disturbance}_a{self.alpha:g}_{self.dynamics}_s{self.seed}"
+        tag = "_applied" if self.train_on_applied else ""
+        return f"{self.algo}{tag}_{env}_{self.shield}_{self.disturbance}_a{self.alpha:g}_{self.dynamics}_s{self.seed}"
 
     def resolved(self, hyperparams_file: str | pathlib.Path | None = None) -> dict[str, Any]:
         """The full run description: file hyperparameters, overrides and run options."""

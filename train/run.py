@@ -176,9 +176,33 @@ class SafetyCallback(BaseCallback):
         self._correction = 0.0
 
 
-def _algo_class(algo: str) -> Any:
+def _applied_action_sac() -> Any:
+    """SAC that stores the shield's applied action in the replay buffer (no action aliasing).
+
+    By default SB3 stores the policy's proposed action: when the shield changes it, the
+    critic learns Q(s, proposed) from transitions caused by the applied action. This
+    variant replaces each stored action by ``info["shield_action_applied"]`` (clipped to
+    the action space, rescaled to the policy's [-1, 1] range).
+    """
+    from stable_baselines3 import SAC
+
+    class AppliedActionSAC(SAC):
+        def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):  # type: ignore[no-untyped-def]
+            applied = [info.get("shield_action_applied") for info in infos]
+            if all(a is not None for a in applied):
+                space = self.action_space
+                acts = np.clip(np.stack(applied).astype(np.float32), space.low, space.high)
+                buffer_action = self.policy.scale_action(acts)
+            super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    return AppliedActionSAC
+
+
+def _algo_class(algo: str, train_on_applied: bool = False) -> Any:
     from stable_baselines3 import PPO, SAC
 
+    if train_on_applied:
+        return _applied_action_sac()
     return {"ppo": PPO, "sac": SAC}[algo]
 
 
@@ -286,7 +310,7 @@ def train_run(
         ]
         venv = DummyVecEnv(fns)
         venv.seed(config.seed)
-        algo_cls = _algo_class(config.algo)
+        algo_cls = _algo_class(config.algo, config.train_on_applied)
         model = algo_cls(
             resolved["policy"],
             venv,

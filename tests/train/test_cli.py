@@ -147,3 +147,44 @@ def test_ray_backend_on_a_local_instance(tmp_path):
               "--hyperparams", "n_steps=64", "batch_size=32", "n_epochs=1", "n_envs=1", timeout=600)  # fmt: skip
     assert "2 (0 already finished, 0 failed)" in res.stdout
     assert len(list(out.glob("runs/*/metrics.json"))) == 2
+
+
+def test_sac_train_on_applied_action_stores_what_the_env_received(tmp_path):
+    import numpy as np
+
+    from train.config import ConfigError, RunConfig
+    from train.run import _applied_action_sac, make_env_fn
+
+    with pytest.raises(ConfigError, match="train_on_applied needs an off-policy algo"):
+        RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", train_on_applied=True)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv(
+        [make_env_fn("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic")]
+    )
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Record(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.applied, self.proposed = [], []
+
+        def _on_step(self):
+            self.applied.append(float(self.locals["infos"][0]["shield_action_applied"][0]))
+            self.proposed.append(float(self.locals["infos"][0]["shield_acc_proposed"][0]) / 10.0)
+            return True
+
+    rec = Record()
+    model = _applied_action_sac()("MlpPolicy", venv, learning_starts=10_000, seed=0, device="cpu")
+    model.learn(300, callback=rec)
+    stored = model.replay_buffer.actions[: model.replay_buffer.pos, 0, 0]
+    np.testing.assert_allclose(stored, rec.applied[: len(stored)], rtol=1e-6, atol=1e-6)
+    assert not np.allclose(
+        stored, rec.proposed[: len(stored)], atol=1e-6
+    )  # the shield did intervene
+    d = tmp_path / "run"
+    run("train", "--algo", "sac", "--train-on-applied", "--env", "SafeJoint/SingleJoint-v0", "--timesteps", "150",
+        "--eval-episodes", "1", "--out", str(d), "--no-progress", "--hyperparams", "learning_starts=100")  # fmt: skip
+    assert yaml.safe_load((d / "config.yaml").read_text())["train_on_applied"] is True
+    res = run("evaluate", "--model", str(d / "model.zip"), "--episodes", "1")
+    assert json.loads(res.stdout)["eval"]["episodes"] == 1
