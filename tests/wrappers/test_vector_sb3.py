@@ -101,3 +101,23 @@ def test_wrappers_pickle_with_cloudpickle():
     env.reset(seed=0)
     env.step(env.action_space.sample())
     assert (max_disturbance(env.joint_limits, env.unwrapped.dt) >= 1.0).all()
+
+
+@pytest.mark.parametrize("which", ["disturbance", "monitor", "stack"])
+def test_every_wrapper_passes_the_env_checkers(which):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    base = gym.make("SafeJoint/PandaReach-v0")
+    if which == "disturbance":
+        env = AccelerationDisturbance(base, 1.0, "adversarial")
+    elif which == "monitor":
+        env = JointLimitMonitor(base)
+    else:
+        env = _wrapper(base)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "wrapped env" notice of check_env
+        check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=False)
