@@ -89,7 +89,9 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
             else:
                 den = 2.0 * (q_max - q)  # errata 2: guard q == q_max
                 if den > 0.0:
-                    g2 = -dq * dq / den
+                    # Viable means dq^2 <= 2 brake (q_max - q): g2 >= -brake exactly; the
+                    # max() only absorbs rounding (subnormal distances to the limit).
+                    g2 = max(-dq * dq / den, -brake)
                 else:
                     g2 = 0.0 if dq == 0.0 else -math.inf
                 pos_hi = min(g1, g2)
@@ -100,7 +102,7 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
             else:
                 den = 2.0 * (q - q_min)
                 if den > 0.0:
-                    g2 = dq * dq / den
+                    g2 = min(dq * dq / den, brake)
                 else:
                     g2 = 0.0 if dq == 0.0 else math.inf
                 pos_lo = max(g1, g2)
@@ -147,7 +149,7 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
 
     conflict = lo > hi + CONFLICT_TOL * ddq_max
     if lo > hi:  # rounding at the kernel's edge, or the naive method's conflicts
-        lo = 0.5 * (lo + hi)
+        lo = min(max(0.5 * (lo + hi), -ddq_max), ddq_max)  # never past the acceleration limit
         hi = lo
     return lo, hi, act_lo, act_hi, viable, conflict
 
@@ -176,7 +178,7 @@ def bounds_loop(q, dq, params, dt, naive, lo, hi):
     m, n = q.shape
     inv_dt = 1.0 / dt
     bad = 0
-    for i in range(m):
+    for i in _prange(m):  # range, or numba's prange in the threaded compilation
         for j in range(n):
             qi = q[i, j]
             dqi = dq[i, j]
@@ -368,37 +370,6 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
     return bad_states, bad_actions
 
 
-def bounds_loop_parallel(q, dq, params, dt, naive, lo, hi):
-    """:func:`bounds_loop` with the rows spread over threads (large batches)."""
-    m, n = q.shape
-    inv_dt = 1.0 / dt
-    bad = 0
-    for i in _prange(m):
-        for j in range(n):
-            qi = q[i, j]
-            dqi = dq[i, j]
-            if not (math.isfinite(qi) and math.isfinite(dqi)):
-                bad += 1
-                lo[i, j] = math.nan
-                hi[i, j] = math.nan
-                continue
-            r = _joint_bounds(
-                qi,
-                dqi,
-                params[0, j],
-                params[1, j],
-                params[2, j],
-                params[3, j],
-                params[4, j],
-                dt,
-                inv_dt,
-                naive,
-            )
-            lo[i, j] = r[0]
-            hi[i, j] = r[1]
-    return bad
-
-
 _prange = range
 
 try:  # pragma: no cover - exercised through both branches in CI via NUMBA_DISABLE_JIT
@@ -429,11 +400,9 @@ if COMPILED:
     in_kernel = _in_kernel
     _joint_bounds = _numba.njit(cache=True, error_model="numpy", inline="always")(joint_bounds)
     joint_bounds = _joint_bounds
+    _prange = _numba.prange  # a plain range where parallel=False
+    bounds_loop_parallel = _numba.njit(cache=True, error_model="numpy", parallel=True)(bounds_loop)
     bounds_loop = _jit(bounds_loop)
-    _prange = _numba.prange
-    bounds_loop_parallel = _numba.njit(cache=True, error_model="numpy", parallel=True)(
-        bounds_loop_parallel
-    )
     detail_loop = _jit(detail_loop)
     viable_loop = _jit(viable_loop)
     zoh_loop = _jit(zoh_loop)
@@ -441,3 +410,4 @@ if COMPILED:
 else:  # pragma: no cover
     _in_kernel = in_kernel
     _joint_bounds = joint_bounds
+    bounds_loop_parallel = bounds_loop

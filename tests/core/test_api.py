@@ -285,3 +285,17 @@ def test_input_arrays_are_not_modified():
     acc_bounds(q, dq, SINGLE, 0.1)
     np.testing.assert_array_equal(q, q0)
     np.testing.assert_array_equal(dq, dq0)
+
+
+def test_subnormal_distance_to_a_limit_stays_within_the_acceleration_limit():
+    """Found by hypothesis: 5e-324 rad above q_min, moving down on the kernel's edge.
+
+    Subnormal rounding made dq^2 / (2 (q - q_min)) exceed ddq_max; the box must still
+    lie inside [-ddq_max, ddq_max] and not be reported as a conflict.
+    """
+    lim = JointLimits(0.0, 1.0, 1.0, 1.75)
+    q = np.array([5e-324])
+    dq = -np.sqrt(2 * 1.75 * q)
+    d = acc_bounds_detail(q, dq, lim, 0.002)
+    assert d.viable[0] and not d.conflict[0]
+    assert -1.75 <= d.lower[0] <= d.upper[0] <= 1.75
