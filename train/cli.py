@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE")
     c.add_argument("--hyperparams-file", default=None)
     c.add_argument(
+        "--train-on-applied", action="store_true", help="SAC runs store the applied action"
+    )
+    c.add_argument(
         "--workers", type=int, default=None, help="local processes (default: one per core)"
     )
     c.add_argument("--backend", choices=("local", "ray"), default="local")
