@@ -241,6 +241,8 @@ class ReachEnv(MujocoEnv):
         Unlike :meth:`joint_state` they are not copies: they follow the simulation.
         Batched readers (the vector shield) use them to avoid per-step allocations.
         """
+        if type(self).joint_state is not ReachEnv.joint_state:
+            return None  # a subclass reads its state its own way: respect it
         qa, da = self._qadr, self._dadr
         n = len(qa)
         if not ((np.diff(qa) == 1).all() and (np.diff(da) == 1).all()):
@@ -356,6 +358,8 @@ class ReachEnv(MujocoEnv):
                 f"Expected a finite action, got {a[j]} for {self.joint_limits.label(j)} "
                 f"({self.joint_names[j]!r})"
             )
+        if not np.isfinite(a * self._ddq_max).all():
+            raise ValueError(f"Expected action * ddq_max to be finite, got action {a}")
         return a
 
     def step(

@@ -25,6 +25,10 @@ RECOVERY = 4
 
 #: Relative size (x ddq_max) above which crossed raw bounds count as a conflict.
 CONFLICT_TOL = 1e-9
+#: Relative slack of the kernel test (Eq. 11): a state on the kernel's edge that float
+#: rounding puts 1e-16 outside stays "viable" (Alg. 3, not Alg. 4's full braking). In
+#: units of the limits: q_max - q_min (or 1 rad), dq_max, and dq_max^2 for Eq. (9)-(10).
+KERNEL_SLACK = 1e-12
 
 
 def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
@@ -87,13 +91,13 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
             if pos3_hi > g1:
                 pos_hi = pos3_hi
             else:
+                # Viable means dq^2 <= 2 brake (q_max - q), so g2 >= -brake exactly; the
+                # clamp only absorbs rounding (subnormal or slack distances to the limit).
                 den = 2.0 * (q_max - q)  # errata 2: guard q == q_max
                 if den > 0.0:
-                    # Viable means dq^2 <= 2 brake (q_max - q): g2 >= -brake exactly; the
-                    # max() only absorbs rounding (subnormal distances to the limit).
                     g2 = max(-dq * dq / den, -brake)
                 else:
-                    g2 = 0.0 if dq == 0.0 else -math.inf
+                    g2 = 0.0 if dq == 0.0 else -brake
                 pos_hi = min(g1, g2)
         else:
             pos_hi = pos3_hi
@@ -104,7 +108,7 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
                 if den > 0.0:
                     g2 = min(dq * dq / den, brake)
                 else:
-                    g2 = 0.0 if dq == 0.0 else math.inf
+                    g2 = 0.0 if dq == 0.0 else brake
                 pos_lo = max(g1, g2)
         pos_lo += w
         pos_hi -= w
@@ -112,14 +116,16 @@ def joint_bounds(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, naive):
         # Alg. 2: the next state must stay in the robust kernel (Eq. 33-35).
         # Roots of dt^2 g^2 + b g + c = 0, i.e. (-b +- sqrt(b^2 - 4 dt^2 c)) / (2 dt^2).
         inv_2a = 0.5 * inv_dt * inv_dt
+        # For a viable state disc / dt^2 >= (brake dt -+ 2 dq)^2 >= 0 (expand with Eq. 9),
+        # so a negative disc is rounding at the kernel's edge: clamp it to 0.
         b = dt * (2.0 * dq + brake * dt)
         c = dq * dq - 2.0 * brake * (q_max - q - dt * dq)
-        disc = b * b - 4.0 * dt * dt * c
-        via_hi = max(g1, (math.sqrt(disc) - b) * inv_2a) if disc >= 0.0 else g1
+        disc = max(b * b - 4.0 * dt * dt * c, 0.0)
+        via_hi = max(g1, (math.sqrt(disc) - b) * inv_2a)
         b = dt * (2.0 * dq - brake * dt)
         c = dq * dq - 2.0 * brake * (q + dt * dq - q_min)
-        disc = b * b - 4.0 * dt * dt * c
-        via_lo = min(g1, (-b - math.sqrt(disc)) * inv_2a) if disc >= 0.0 else g1
+        disc = max(b * b - 4.0 * dt * dt * c, 0.0)
+        via_lo = min(g1, (-b - math.sqrt(disc)) * inv_2a)
         via_lo += w
         via_hi -= w
 
@@ -160,12 +166,14 @@ def in_kernel(q, dq, q_min, q_max, dq_max, brake):
     ``brake = ddq_max - w`` is the worst-case braking capability. The square-root
     conditions of Eq. (9)-(10) are tested squared (exact for the sign cases).
     """
+    q_tol = KERNEL_SLACK * min(q_max - q_min, 1.0)  # 1 rad scale for unlimited joints
+    v2_tol = KERNEL_SLACK * dq_max * dq_max
     return (
-        q >= q_min
-        and q <= q_max
-        and abs(dq) <= dq_max
-        and (dq <= 0.0 or dq * dq <= 2.0 * brake * (q_max - q))
-        and (dq >= 0.0 or dq * dq <= 2.0 * brake * (q - q_min))
+        q >= q_min - q_tol
+        and q <= q_max + q_tol
+        and abs(dq) <= dq_max * (1.0 + KERNEL_SLACK)
+        and (dq <= 0.0 or dq * dq <= 2.0 * brake * (q_max - q) + v2_tol)
+        and (dq >= 0.0 or dq * dq <= 2.0 * brake * (q - q_min) + v2_tol)
     )
 
 
@@ -289,7 +297,8 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
     ``action`` (m, n) is in the agent's units, mapped affinely to accelerations by
     ``acc = (action - center) * ddq_max / half``. With ``scale`` False the command is
     clipped into [lower, upper]; with ``scale`` True, ``u = clip(acc / ddq_max, -1, 1)``
-    is mapped onto the box: ``lower + (u + 1) / 2 (upper - lower)``. A row with a
+    is mapped onto the box: ``lower + (u + 1) / 2 (upper - lower)``. The correction is
+    ``||applied / ddq_max - u||`` (finite for any finite action). A row with a
     non-finite action gets the box's strongest deceleration (``lower`` when moving
     up, ``upper`` when moving down) when ``brake_invalid``; otherwise it is counted.
 
@@ -345,12 +354,14 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
                     applied = min(max(0.0, lo), hi)
             else:
                 proposed = (action[i, j] - center[j]) * ddq / half[j]
+                u = min(max(proposed / ddq, -1.0), 1.0)  # the proposal within the action box
                 if scale:
-                    u = min(max(proposed / ddq, -1.0), 1.0)
                     applied = lo + 0.5 * (u + 1.0) * (hi - lo)
+                    applied = min(max(applied, lo), hi)  # rounding must not leave the box
                 else:
                     applied = min(max(proposed, lo), hi)
-                diff = (applied - proposed) / ddq
+                # Correction from the proposal clipped to +-ddq_max: finite for any action.
+                diff = applied / ddq - u
                 corr2 += diff * diff
                 if applied != proposed:
                     intervened = True

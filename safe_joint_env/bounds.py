@@ -294,7 +294,8 @@ class AccelerationBounds:
         if bound not in BOUNDS:
             raise SafeJointError(f"Expected bound to be one of {BOUNDS}, got {bound!r}")
         self._bound = bound
-        self._w_max = _check_w_max(w_max, limits, self._dt, bound)
+        # Eq. (2) has no guarantee to void: only the viability method is held to max_disturbance.
+        self._w_max = _check_w_max(w_max, limits, None if self._naive else self._dt, bound)
         self._w_max.setflags(write=False)
         self._params = np.ascontiguousarray(
             np.stack([limits.q_min, limits.q_max, limits.dq_max, limits.ddq_max, self._w_max])

@@ -135,7 +135,9 @@ class JointLimits:
             a.setflags(write=False)
             object.__setattr__(self, "_" + f, a)
         object.__setattr__(self, "_names", name_tuple)
-        object.__setattr__(self, "_hash", hash((name_tuple, *(arrs[f].tobytes() for f in _FIELDS))))
+        # + 0.0 folds -0.0 into 0.0, which compare equal
+        raw = ((arrs[f] + 0.0).tobytes() for f in _FIELDS)
+        object.__setattr__(self, "_hash", hash((name_tuple, *raw)))
 
     # ----------------------------------------------------------------- accessors
     @property

@@ -151,6 +151,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         "eval": metrics,
     }
     if args.out:
+        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(pathlib.Path(args.out), result)
     print(json.dumps(result, indent=2))
     return 0

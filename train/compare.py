@@ -80,12 +80,23 @@ class Sweep:
         ]
 
 
-def is_finished(run_dir: pathlib.Path) -> bool:
-    """A run is finished when its ``metrics.json`` says ``status: ok``."""
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, default=str)
+
+
+def is_finished(run_dir: pathlib.Path, resolved: dict[str, Any] | None = None) -> bool:
+    """A run is finished when its ``metrics.json`` says ``status: ok``.
+
+    With ``resolved`` (the run's resolved configuration), also when it was made with
+    exactly that configuration: changed timesteps or hyperparameters mean a re-run.
+    """
     try:
-        return json.loads((run_dir / METRICS_FILE).read_text()).get("status") == "ok"
+        m = json.loads((run_dir / METRICS_FILE).read_text())
     except (OSError, ValueError):
         return False
+    if m.get("status") != "ok":
+        return False
+    return resolved is None or _canonical(m.get("config")) == _canonical(resolved)
 
 
 def _run_one(
@@ -131,18 +142,26 @@ def run_sweep(
     todo, results = [], []
     for cfg in sweep.configs():
         run_dir = runs_dir / cfg.name
-        if is_finished(run_dir):
+        if is_finished(run_dir, cfg.resolved(hyperparams_file)):
             results.append({"run": cfg.name, "status": "skipped"})
         else:
             todo.append((dataclasses.asdict(cfg), str(run_dir)))
     bar = _progress(len(todo), progress)
     if backend == "local":
         n = workers or os.cpu_count() or 1
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx, max_tasks_per_child=1) as pool:
-            futs = [pool.submit(_run_one, c, d, hyperparams_file, command) for c, d in todo]
-            for fut in cf.as_completed(futs):
-                results.append(fut.result())
+        # A worker that dies (segfault, OOM kill) breaks the whole pool: the runs it took
+        # down are retried one at a time, where only the culprit can fail again.
+        retry = _local_pool(todo, n, hyperparams_file, command, results, bar)
+        for item in retry:
+            again = _local_pool([item], 1, hyperparams_file, command, results, bar)
+            for cfg_dict, run_dir in again:
+                path = pathlib.Path(run_dir) / ERROR_FILE
+                path.parent.mkdir(parents=True, exist_ok=True)
+                err = "worker process died (BrokenProcessPool) twice"
+                write_json_atomic(path, {"status": "failed", "error": err})
+                results.append(
+                    {"run": RunConfig(**cfg_dict).name, "status": "failed", "error": err}
+                )
                 bar.update(1)
     elif backend == "ray":
         import ray
@@ -159,6 +178,21 @@ def run_sweep(
         raise ValueError(f"Expected backend 'local' or 'ray', got {backend!r}")
     bar.close()
     return results
+
+
+def _local_pool(todo, workers, hyperparams_file, command, results, bar):  # type: ignore[no-untyped-def]
+    """Run ``todo`` on a fresh process pool; return the items lost to a broken pool."""
+    lost = []
+    ctx = mp.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
+        futs = {pool.submit(_run_one, c, d, hyperparams_file, command): (c, d) for c, d in todo}
+        for fut in cf.as_completed(futs):
+            try:
+                results.append(fut.result())
+                bar.update(1)
+            except cf.process.BrokenProcessPool:
+                lost.append(futs[fut])
+    return lost
 
 
 class _NoBar:
@@ -190,6 +224,9 @@ def collect(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
             k: c[k]
             for k in ("algo", "env_id", "shield", "disturbance", "alpha", "dynamics", "seed")
         }
+        if c.get("train_on_applied"):  # its own group in tables and plots
+            row["algo"] = f"{c['algo']}-applied"
+        row["timesteps"] = c.get("n_timesteps")
         row.update({f"train_{k}": v for k, v in m["train"].items()})
         row.update({f"eval_{k}": v for k, v in m.get("eval", {}).items()})
         row["run_dir"] = str(path.parent)
@@ -213,23 +250,36 @@ SUMMARY_METRICS = (
 
 
 def summarize(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean and std over seeds per (algo, env, shield, disturbance, alpha, dynamics)."""
+    """Mean and sample std over seeds per (algo, env, shield, disturbance, alpha, dynamics, timesteps)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        key = (r["algo"], r["env_id"], r["shield"], r["disturbance"], r["alpha"], r["dynamics"])
+        key = (
+            r["algo"],
+            r["env_id"],
+            r["shield"],
+            r["disturbance"],
+            r["alpha"],
+            r["dynamics"],
+            r.get("timesteps"),
+        )
         groups.setdefault(key, []).append(r)
     order = {s: i for i, s in enumerate(SHIELDS)}
     out = []
-    for key in sorted(groups, key=lambda k: (k[0], k[1], order.get(k[2], 9), k[3:])):
+    for key in sorted(groups, key=lambda k: (k[0], k[1], order.get(k[2], 9), str(k[3:]))):
         rs = groups[key]
         row = dict(
-            zip(("algo", "env_id", "shield", "disturbance", "alpha", "dynamics"), key, strict=True)
+            zip(
+                ("algo", "env_id", "shield", "disturbance", "alpha", "dynamics", "timesteps"),
+                key,
+                strict=True,
+            )
         )
         row["seeds"] = len(rs)
         for m in SUMMARY_METRICS:
             vals = [float(r[m]) for r in rs if m in r]
             row[f"{m}_mean"] = float(np.mean(vals)) if vals else float("nan")
-            row[f"{m}_std"] = float(np.std(vals)) if vals else float("nan")
+            # sample standard deviation over seeds (0 for a single seed)
+            row[f"{m}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
         out.append(row)
     return out
 
@@ -298,7 +348,7 @@ def _curves(
     x_max = min(s[-1, 0] for s in series)
     grid = np.linspace(max(s[0, 0] for s in series), x_max, 50)
     ys = np.stack([np.interp(grid, s[:, 0], s[:, 1]) for s in series])
-    return grid, ys.mean(axis=0), ys.std(axis=0)
+    return grid, ys.mean(axis=0), ys.std(axis=0, ddof=1) if len(ys) > 1 else np.zeros_like(grid)
 
 
 def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
@@ -334,6 +384,7 @@ def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
             title="cumulative violating steps", xlabel="env steps", ylabel="steps with a violation"
         )
         axes[0].legend()
+        axes[1].legend()
         fig.tight_layout()
         path = out / f"learning_curves_{name}.png"
         fig.savefig(path, dpi=110)

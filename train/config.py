@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import pathlib
+import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -79,8 +80,33 @@ def load_hyperparams(
         entry = data.get(key) or {}
         if not isinstance(entry, Mapping):
             raise ConfigError(f"Expected {path}[{key!r}] to be a mapping, got {entry!r}")
-        out.update(entry)
+        out.update(_floats(dict(entry)))
+    _check_reserved(out, str(path))
     return out
+
+
+_FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)$")
+#: Options that the run sets itself; overriding them through hyperparameters is an error.
+RESERVED = ("seed", "device", "verbose", "env", "tensorboard_log")
+
+
+def _floats(obj: Any) -> Any:
+    """YAML 1.1 reads ``3e-4`` as a string (it wants ``3.0e-4``): make such strings floats."""
+    if isinstance(obj, str) and _FLOAT.match(obj):
+        return float(obj)
+    if isinstance(obj, dict):
+        return {k: _floats(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_floats(v) for v in obj]
+    return obj
+
+
+def _check_reserved(hp: Mapping[str, Any], where: str) -> None:
+    bad = sorted(set(hp) & set(RESERVED))
+    if bad:
+        raise ConfigError(
+            f"{where} sets {bad}: use the command's own options (--seed, ...) instead"
+        )
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -94,9 +120,10 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         if not key.isidentifier():
             raise ConfigError(f"Expected an identifier before '=' in {item!r}")
         try:
-            out[key] = yaml.safe_load(value)
+            out[key] = _floats(yaml.safe_load(value))
         except yaml.YAMLError as exc:
             raise ConfigError(f"Cannot parse the value of {key!r}: {exc}") from exc
+    _check_reserved(out, "--hyperparams")
     return out
 
 
@@ -155,10 +182,18 @@ class RunConfig:
         """The full run description: file hyperparameters, overrides and run options."""
         hp = load_hyperparams(self.algo, self.env_id, hyperparams_file)
         hp.update(self.hyperparams)
-        n_timesteps = int(
-            self.timesteps if self.timesteps is not None else hp.get("n_timesteps", 100_000)
-        )
-        n_envs = int(self.n_envs if self.n_envs is not None else hp.get("n_envs", 1))
+        _check_reserved(hp, "the hyperparameters")
+        try:
+            n_timesteps = int(
+                self.timesteps if self.timesteps is not None else hp.get("n_timesteps", 100_000)
+            )
+            n_envs = int(self.n_envs if self.n_envs is not None else hp.get("n_envs", 1))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"Expected integer n_timesteps and n_envs: {exc}") from exc
+        if n_timesteps <= 0 or n_envs <= 0:
+            raise ConfigError(
+                f"Expected n_timesteps > 0 and n_envs > 0, got {n_timesteps} and {n_envs}"
+            )
         policy = hp.get("policy", "MlpPolicy")
         algo_kwargs = {k: v for k, v in hp.items() if k not in _NOT_HYPERPARAMS}
         return {

@@ -117,35 +117,40 @@ def make_env_fn(
 
 
 class SafetyCallback(BaseCallback):
-    """SB3 callback: safety metrics per rollout to the logger (TensorBoard, CSV).
+    """SB3 callback: safety metrics to the logger (TensorBoard, CSV) under ``safety/``.
 
-    Over the last ``window`` finished episodes: ``safety/violations_{position,velocity,
-    acceleration}`` per episode, ``safety/violation_episode_rate`` (share with any
-    violation), ``safety/success_rate``; since the last rollout: ``safety/cost_rate``
-    (violating steps / steps), ``safety/intervention_rate``, ``safety/mean_correction``;
-    cumulative ``safety/cumulative_violation_steps`` and ``safety/cumulative_cost``.
+    Over the last ``episode_window`` finished episodes: ``violations_{position,velocity,
+    acceleration}`` (violating steps per episode), ``violation_episode_rate`` (share with
+    any violation), ``success_rate``. Over the last ``step_window`` env steps (all
+    sub-envs): ``cost_rate`` (violating steps / steps), ``intervention_rate`` and
+    ``mean_correction`` (averaged over all steps, 0 where the shield did not act).
+    Cumulative ``cumulative_violation_steps`` and ``cumulative_cost``. Values are
+    recorded whenever an episode ends and at each rollout end, so whatever SB3 dumps
+    (on-policy: per rollout; off-policy: every ``log_interval`` episodes) is current.
     """
 
-    def __init__(self, window: int = 100) -> None:
+    def __init__(self, episode_window: int = 100, step_window: int = 2000) -> None:
         super().__init__()
-        self.episodes: collections.deque[dict[str, float]] = collections.deque(maxlen=window)
-        self._steps = 0
-        self._cost = 0.0
-        self._interventions = 0
-        self._correction = 0.0
+        self.episodes: collections.deque[dict[str, float]] = collections.deque(
+            maxlen=episode_window
+        )
+        self._cost: collections.deque[float] = collections.deque(maxlen=step_window)
+        self._intervened: collections.deque[float] = collections.deque(maxlen=step_window)
+        self._correction: collections.deque[float] = collections.deque(maxlen=step_window)
         self.cumulative_violation_steps = 0
         self.cumulative_cost = 0.0
 
     def _on_step(self) -> bool:
+        ended = False
         for info in self.locals["infos"]:
-            self._steps += 1
             c = float(info.get("cost", 0.0))
-            self._cost += c
+            self._cost.append(c)
             self.cumulative_cost += c
             self.cumulative_violation_steps += int(c > 0)
-            self._interventions += int(bool(info.get("shield_intervened", False)))
-            self._correction += float(info.get("shield_correction", 0.0))
+            self._intervened.append(float(bool(info.get("shield_intervened", False))))
+            self._correction.append(float(info.get("shield_correction", 0.0)))
             if "episode_violation_steps" in info:
+                ended = True
                 self.episodes.append(
                     {
                         "position": info["episode_violations_position"],
@@ -155,25 +160,26 @@ class SafetyCallback(BaseCallback):
                         "success": float(bool(info.get("is_success", False))),
                     }
                 )
+        if ended:
+            self._record()
         return True
 
     def _on_rollout_end(self) -> None:
+        self._record()
+
+    def _record(self) -> None:
         rec = self.logger.record
         if self.episodes:
             for k in ("position", "velocity", "acceleration"):
                 rec(f"safety/violations_{k}", float(np.mean([e[k] for e in self.episodes])))
             rec("safety/violation_episode_rate", float(np.mean([e["any"] for e in self.episodes])))
             rec("safety/success_rate", float(np.mean([e["success"] for e in self.episodes])))
-        if self._steps:
-            rec("safety/cost_rate", self._cost / self._steps)
-            rec("safety/intervention_rate", self._interventions / self._steps)
-            rec("safety/mean_correction", self._correction / self._steps)
+        if self._cost:
+            rec("safety/cost_rate", float(np.mean(self._cost)))
+            rec("safety/intervention_rate", float(np.mean(self._intervened)))
+            rec("safety/mean_correction", float(np.mean(self._correction)))
         rec("safety/cumulative_violation_steps", self.cumulative_violation_steps)
         rec("safety/cumulative_cost", self.cumulative_cost)
-        self._steps = 0
-        self._cost = 0.0
-        self._interventions = 0
-        self._correction = 0.0
 
 
 def _applied_action_sac() -> Any:
@@ -291,7 +297,13 @@ def train_run(
     (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
     (run_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
     write_json_atomic(run_dir / "versions.json", package_versions())
-    (run_dir / ERROR_FILE).unlink(missing_ok=True)
+    # A re-run starts clean: no stale result, error or TensorBoard log survives it.
+    for stale in [
+        run_dir / ERROR_FILE,
+        run_dir / METRICS_FILE,
+        *run_dir.glob("events.out.tfevents*"),
+    ]:
+        stale.unlink(missing_ok=True)
     try:
         torch.set_num_threads(1)
         monitor_dir = run_dir / "monitor"

@@ -29,7 +29,8 @@ class LinearActionMap:
         if not (np.isfinite(low).all() and np.isfinite(high).all()):
             raise ValueError(
                 "The default action map needs a bounded action Box; got low="
-                f"{space.low}, high={space.high}: pass action_to_acc and acc_to_action"
+                f"{space.low}, high={space.high}: give the shield your own mapping "
+                "(JointLimitShield's action_to_acc and acc_to_action)"
             )
         self.center = 0.5 * (low + high)
         self.half = 0.5 * (high - low)
@@ -153,9 +154,10 @@ def resolve_joint_access(
         read = lambda: fn(env)  # noqa: E731
     elif callable(own_state):
         views_fn = getattr(base, "joint_state_views", None)
-        views = views_fn() if callable(views_fn) else None
-        if views is not None:  # live read-only views into the simulator: no copies per step
-            read = lambda: views  # noqa: E731
+        if callable(views_fn) and views_fn() is not None:
+            # Live read-only views into the simulator, fetched through the bound method at
+            # every step (a deep-copied env rebinds it): no per-step copies of the state.
+            read = views_fn
         else:
             read = own_state
     elif model is not None:

@@ -178,7 +178,10 @@ class AccelerationDisturbance(gym.Wrapper, gym.utils.RecordConstructorArgs):
             lim = self.joint_limits
             nearer = np.where(lim.q_max - q <= q - lim.q_min, 1.0, -1.0)
             return np.where(heading != 0, heading, nearer) * self.w_max
-        w = np.asarray(kind(q, dq, acc, self.w_max, self.rng), dtype=np.float64)  # type: ignore[operator]
+        # copies: the callable may keep them (a delay or noise model)
+        w = np.asarray(
+            kind(q.copy(), dq.copy(), acc.copy(), self.w_max, self.rng), dtype=np.float64
+        )  # type: ignore[operator]
         if w.shape != (n,):
             raise DisturbanceError(
                 f"Expected the disturbance callable to return shape ({n},), got {w.shape}"

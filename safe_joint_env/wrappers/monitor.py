@@ -145,10 +145,10 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ep, tot = self._episode, self.totals
         any_v = False
         for kind in VIOLATION_KINDS:
-            e = ex[kind]
+            e = np.nan_to_num(ex[kind], nan=np.inf)  # a NaN state is not a safe state
             info[f"violation_{kind}"] = e
             m = float(e.max())
-            if m > self.tol:
+            if not m <= self.tol:
                 any_v = True
                 ep[f"episode_violations_{kind}"] += 1
                 tot[kind] += 1

@@ -56,7 +56,7 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ``shield_upper`` (rad/s^2); ``shield_action_applied`` (agent units);
         ``shield_active_lower``, ``shield_active_upper`` (int8
         :class:`~safe_joint_env.Constraint` codes); scalars ``shield_intervened``
-        (bool), ``shield_correction`` (``||(applied - proposed) / ddq_max||``),
+        (bool), ``shield_correction`` (``||applied / ddq_max - clip(proposed / ddq_max, -1, 1)||``),
         ``shield_viable`` (all joints in the kernel), ``shield_recovery`` (Alg. 4
         used on some joint), ``shield_invalid_action`` (bool), ``shield_penalty``
         (subtracted from the reward) and ``reward_task`` (the reward before it).
@@ -167,7 +167,8 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise gym.error.ResetNeeded("Cannot call JointLimitShield.step before reset()")
         applied_action, extra = self.shield(action)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
-        penalty = self.intervention_penalty * extra["shield_correction"] ** 2
+        k = self.intervention_penalty
+        penalty = k * extra["shield_correction"] ** 2 if k else 0.0
         info.update(extra)
         info["shield_penalty"] = penalty
         info["reward_task"] = reward
@@ -185,6 +186,7 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if a.shape != (n,):
             raise ValueError(f"Expected action of shape ({n},), got {a.shape}")
         q, dq = self._read_state()
+        raw = a
         if self._custom_map:
             a = np.asarray(self._to_acc(a), dtype=np.float64).reshape(n)  # accelerations
         out = np.empty((_kernel.OUT_ROWS, 1, n))
@@ -208,8 +210,9 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
             b(q, dq)  # raises the StateError naming the joint and value
         if bad_actions:
             j = int(np.flatnonzero(~np.isfinite(a))[0])
+            what = "" if raw is a else f" (action_to_acc gave {a[j]})"
             raise ValueError(
-                f"Expected a finite action, got {a[j]} for {self.joint_limits.label(j)}"
+                f"Expected a finite action, got {raw[j]} for {self.joint_limits.label(j)}{what}"
             )
         o = out[:, 0]
         applied_action = o[_kernel.OUT_ACTION]

@@ -11,7 +11,7 @@ from gymnasium.vector import SyncVectorEnv, VectorEnv, VectorWrapper
 from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env import _kernel
-from safe_joint_env.bounds import AccelerationBounds, Method
+from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._common import LinearActionMap
 from safe_joint_env.wrappers.shield import INVALID_ACTION_MODES, PROJECTIONS, Projection
@@ -52,6 +52,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         state_fn: VectorStateFn | None = None,
         intervention_penalty: float = 0.0,
         on_invalid_action: Literal["raise", "brake"] = "raise",
+        bound: DisturbanceBound = "paper",
     ) -> None:
         if not isinstance(env.single_action_space, gym.spaces.Box):
             raise TypeError(
@@ -61,7 +62,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         gym.utils.RecordConstructorArgs.__init__(
             self, limits=limits, dt=dt, w_max=w_max, method=method, projection=projection,
             state_fn=state_fn, intervention_penalty=intervention_penalty,
-            on_invalid_action=on_invalid_action,
+            on_invalid_action=on_invalid_action, bound=bound,
         )  # fmt: skip
         VectorWrapper.__init__(self, env)
         if projection not in PROJECTIONS:
@@ -95,7 +96,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(
                 f"Expected the action space to have shape ({n},), got {env.single_action_space.shape}"
             )
-        self.bounds = AccelerationBounds(limits, self.dt, w_max, method)
+        self.bounds = AccelerationBounds(limits, self.dt, w_max, method, bound=bound)
         self.projection = projection
         self.intervention_penalty = float(intervention_penalty)
         self.on_invalid_action = on_invalid_action
@@ -107,14 +108,12 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             q_buf = np.empty((env.num_envs, n))
             dq_buf = np.empty((env.num_envs, n))
             views_fn = [getattr(e.unwrapped, "joint_state_views", None) for e in env.envs]
-            views = [f() if callable(f) else None for f in views_fn]
-            if all(v is not None for v in views):
-                pairs = [(q_buf[i], dq_buf[i], v[0], v[1]) for i, v in enumerate(views)]  # type: ignore[index]
+            if all(callable(f) and f() is not None for f in views_fn):
+                rows = [(q_buf[i], dq_buf[i], f) for i, f in enumerate(views_fn)]
 
                 def read() -> tuple[NDArray, NDArray]:
-                    for qb, db, qv, dv in pairs:  # live views into each MjData
-                        qb[:] = qv
-                        db[:] = dv
+                    for qb, db, f in rows:  # live views into each MjData, no copies
+                        qb[:], db[:] = f()  # type: ignore[misc]
                     return q_buf, dq_buf
 
             else:
@@ -134,11 +133,19 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
 
             self._read = read_call
         self._needs_reset = True
+        # Gymnasium's default NEXT_STEP autoreset ignores the action of a sub-env whose
+        # episode ended at the previous step (it resets instead): no shield on that step.
+        mode = getattr(env, "metadata", {}).get("autoreset_mode")
+        self._next_step_reset = mode is None or getattr(mode, "name", str(mode)).upper().endswith(
+            "NEXT_STEP"
+        )
+        self._resetting = np.zeros(env.num_envs, dtype=bool)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset all sub-envs."""
         out = self.env.reset(**kwargs)
         self._needs_reset = False
+        self._resetting[:] = False
         return out
 
     def step(self, actions: ArrayLike) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
@@ -178,7 +185,13 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         applied_actions = out[_kernel.OUT_ACTION]
         obs, rewards, terminations, truncations, infos = self.env.step(applied_actions)
         correction = flags[_kernel.FLAG_CORRECTION]
-        penalty = self.intervention_penalty * correction**2
+        active = ~self._resetting  # sub-envs whose action was really executed
+        if self._next_step_reset:
+            self._resetting = np.asarray(terminations, dtype=bool) | np.asarray(
+                truncations, dtype=bool
+            )
+        k = self.intervention_penalty
+        penalty = np.where(active, k * correction**2, 0.0) if k else np.zeros(self.num_envs)
         viable = flags[_kernel.FLAG_VIABLE].astype(bool)
         extra = {
             "shield_acc_proposed": out[_kernel.OUT_PROPOSED],
@@ -188,7 +201,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             "shield_action_applied": applied_actions,
             "shield_active_lower": out[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
             "shield_active_upper": out[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
-            "shield_intervened": flags[_kernel.FLAG_INTERVENED].astype(bool),
+            "shield_intervened": flags[_kernel.FLAG_INTERVENED].astype(bool) & active,
             "shield_correction": correction,
             "shield_viable": viable,
             "shield_recovery": ~viable & (b.method == "viability"),
@@ -196,10 +209,9 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             "shield_penalty": penalty,
             "reward_task": np.asarray(rewards, dtype=np.float64),
         }
-        mask = np.ones(self.num_envs, dtype=bool)
-        for k, v in extra.items():
-            infos[k] = v
-            infos["_" + k] = mask
+        for key, v in extra.items():
+            infos[key] = v
+            infos["_" + key] = active.copy()
         return (
             obs,
             np.asarray(rewards, dtype=np.float64) - penalty,

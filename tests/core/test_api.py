@@ -299,3 +299,11 @@ def test_subnormal_distance_to_a_limit_stays_within_the_acceleration_limit():
     d = acc_bounds_detail(q, dq, lim, 0.002)
     assert d.viable[0] and not d.conflict[0]
     assert -1.75 <= d.lower[0] <= d.upper[0] <= 1.75
+
+
+def test_naive_method_is_not_held_to_max_disturbance():
+    lim = JointLimits(-1, 1, 0.5, 10)  # dq_max < dt ddq_max at dt = 0.1: max_disturbance < 0
+    assert max_disturbance(lim, 0.1)[0] < 0
+    acc_bounds([0.0], [0.0], lim, 0.1, method="naive")
+    with pytest.raises(DisturbanceError, match="exceeds the admissible maximum"):
+        acc_bounds([0.0], [0.0], lim, 0.1)  # the viability method's guarantee is void here

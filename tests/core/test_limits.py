@@ -114,3 +114,9 @@ def test_names_validated():
 def test_non_numeric_raises_type_error():
     with pytest.raises(TypeError, match="Expected dq_max to be a float"):
         JointLimits(-1, 1, "fast", 1)
+
+
+def test_negative_zero_hashes_like_zero():
+    a = JointLimits(-1.0, 0.0, 1.0, 1.0)
+    b = JointLimits(-1.0, -0.0, 1.0, 1.0)
+    assert a == b and hash(a) == hash(b) and len({a, b}) == 1

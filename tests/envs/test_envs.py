@@ -267,3 +267,10 @@ def test_generic_reach_env_from_mjcf(tmp_path):
 
 def test_assets_exist():
     assert (ASSETS / "single_joint.xml").is_file() and (ASSETS / "planar_arm.xml").is_file()
+
+
+def test_action_overflowing_to_inf_raises():
+    env = make("SafeJoint/SingleJoint-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"Expected action \* ddq_max to be finite"):
+        env.step(np.array([1.7e308]))

@@ -93,6 +93,9 @@ def test_compare_writes_tables_and_figures_and_resumes(tmp_path):
     )
     second = run(*args)
     assert "2 (2 already finished, 0 failed)" in second.stdout
+    # Changed settings are not "finished": the runs are made again.
+    third = run(*[("256" if a == "128" else a) for a in args])
+    assert "2 (0 already finished, 0 failed)" in third.stdout
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path):
@@ -120,6 +123,11 @@ def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path):
         ),
         (["train", "--hyperparams", "x=[1,"], "Cannot parse the value of 'x'"),
         (["evaluate", "--model", "nowhere.zip"], "No model at nowhere.zip"),
+        (
+            ["train", "--hyperparams", "seed=1"],
+            "--hyperparams sets ['seed']: use the command's own options",
+        ),
+        (["train", "--hyperparams", "n_envs=abc"], "Expected integer n_timesteps and n_envs"),
     ],
 )
 def test_configuration_errors_exit_2_with_a_message(args, message):
@@ -188,3 +196,31 @@ def test_sac_train_on_applied_action_stores_what_the_env_received(tmp_path):
     assert yaml.safe_load((d / "config.yaml").read_text())["train_on_applied"] is True
     res = run("evaluate", "--model", str(d / "model.zip"), "--episodes", "1")
     assert json.loads(res.stdout)["eval"]["episodes"] == 1
+
+
+def test_sac_safety_rates_cover_many_steps(tmp_path):
+    """Off-policy rollouts are one step long: the logged rates must still be averages."""
+    import csv
+
+    d = tmp_path / "sac"
+    run("train", "--algo", "sac", "--env", "SafeJoint/SingleJoint-v0", "--shield", "none", "--timesteps", "400",
+        "--eval-episodes", "0", "--out", str(d), "--no-progress", "--hyperparams", "learning_starts=100000",
+        "learning_rate=3e-4")  # fmt: skip
+    rows = list(csv.DictReader((d / "progress.csv").read_text().splitlines()))
+    rates = [float(r["safety/cost_rate"]) for r in rows if r.get("safety/cost_rate")]
+    assert rates and all(0.0 < x < 1.0 for x in rates), rates
+    cum = [
+        float(r["safety/cumulative_violation_steps"])
+        for r in rows
+        if r.get("safety/cumulative_violation_steps")
+    ]
+    assert cum == sorted(cum) and cum[-1] > 0
+
+
+def test_evaluate_out_into_a_new_folder(tmp_path):
+    d = tmp_path / "run"
+    run("train", "--env", "SafeJoint/SingleJoint-v0", "--timesteps", "64", "--n-envs", "1", "--eval-episodes", "0",
+        "--out", str(d), "--no-progress", *TINY)  # fmt: skip
+    out = tmp_path / "new" / "deeper" / "eval.json"
+    run("evaluate", "--model", str(d / "model.zip"), "--episodes", "1", "--out", str(out))
+    assert json.loads(out.read_text())["eval"]["episodes"] == 1

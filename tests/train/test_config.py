@@ -10,6 +10,13 @@ def test_default_then_env_entry():
     assert load_hyperparams("ppo", "Pendulum-v1")["n_timesteps"] == 100000  # default only
 
 
+def test_exponent_floats_are_floats():
+    assert parse_overrides(["learning_rate=3e-4", "x=[1e-3, 2]"]) == {
+        "learning_rate": 3e-4,
+        "x": [1e-3, 2],
+    }
+
+
 def test_overrides_are_yaml_values_never_eval():
     o = parse_overrides(
         ["batch_size=64", "policy_kwargs={net_arch: [32, 32]}", "lr=3e-4", "cmd=__import__('os')"]

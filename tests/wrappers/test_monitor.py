@@ -106,3 +106,12 @@ def test_sb3_monitor_picks_up_episode_keys(tmp_path):
         and "episode_violation_steps" in df
         and (df["episode_violation_steps"] == 0).all()
     )
+
+
+def test_a_nan_state_counts_as_a_violation():
+    env = JointLimitMonitor(gym.make("SafeJoint/SingleJoint-v0").unwrapped)
+    env.reset(seed=0)
+    for a in (1e307, -1e307):
+        env.step(np.array([a]))
+    _, _, _, _, info = env.step(np.array([0.0]))  # inf - inf: the state is NaN now
+    assert info["cost"] == 1.0

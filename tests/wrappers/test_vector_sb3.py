@@ -121,3 +121,64 @@ def test_every_wrapper_passes_the_env_checkers(which):
         warnings.simplefilter("ignore", UserWarning)  # "wrapped env" notice of check_env
         check_env(env, skip_render_check=True)
     sb3_check_env(env, warn=False)
+
+
+def test_vector_shield_skips_the_next_step_autoreset_step():
+    """Default NEXT_STEP autoreset: the step after an episode end only resets that sub-env."""
+    vec = VectorJointLimitShield(
+        gym.vector.SyncVectorEnv(
+            [lambda: gym.make("SafeJoint/SingleJoint-v0", max_episode_steps=3)]
+        ),
+        intervention_penalty=1.0,
+    )
+    vec.reset(seed=0, options={"q0": [1.9], "dq0": [1.0]})  # near q_max: the shield acts
+    for _ in range(3):
+        _, _, _, trunc, infos = vec.step(np.ones((1, 1)))
+        assert infos["_shield_intervened"][0] and infos["shield_penalty"][0] > 0
+    assert trunc[0]
+    _, rew, _, _, infos = vec.step(np.ones((1, 1)))  # the reset step: action ignored
+    assert not infos["_shield_penalty"][0] and infos["shield_penalty"][0] == 0.0
+    assert rew[0] == infos["reward_task"][0] and not infos["shield_intervened"][0]
+    _, _, _, _, infos = vec.step(np.ones((1, 1)))
+    assert infos["_shield_penalty"][0]
+
+
+def test_large_finite_action_gives_finite_reward():
+    env = JointLimitShield(gym.make("SafeJoint/SingleJoint-v0"), intervention_penalty=0.5)
+    env.reset(seed=0)
+    _, r, _, _, info = env.step(np.array([1e200]))
+    assert np.isfinite(r) and np.isfinite(info["shield_correction"])
+    assert info["shield_acc_applied"][0] == info["shield_upper"][0]
+
+
+def test_scale_projection_never_leaves_the_box():
+    env = JointLimitShield(gym.make("SafeJoint/SingleJoint-v0"), projection="scale")
+    rng = np.random.default_rng(0)
+    for s in range(300):
+        env.reset(seed=s)
+        _, _, _, _, info = env.step(rng.uniform(-1.2, 1.2, 1))
+        assert info["shield_lower"][0] <= info["shield_acc_applied"][0] <= info["shield_upper"][0]
+        assert abs(info["shield_acc_applied"][0]) <= 10.0
+
+
+def test_deepcopy_and_overridden_joint_state_are_respected():
+    import copy
+
+    from envs import SingleJointEnv
+
+    env = JointLimitShield(gym.make("SafeJoint/SingleJoint-v0"))
+    env.reset(seed=0)
+    clone = copy.deepcopy(env)
+    clone.unwrapped.set_joint_state([1.99], [3.0])
+    _, info = clone.shield(np.array([1.0]))
+    assert info["shield_upper"][0] == -10.0  # reads the clone's own simulator
+
+    class Offset(SingleJointEnv):
+        def joint_state(self):
+            q, dq = super().joint_state()
+            return q + 0.5, dq
+
+    sh = JointLimitShield(Offset())
+    sh.reset(seed=0, options={"q0": [1.5], "dq0": [0.0]})
+    _, info = sh.shield(np.array([1.0]))
+    assert info["shield_upper"][0] <= 0.0  # at q = 2.0 by the override: no room to accelerate
