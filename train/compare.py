@@ -96,7 +96,19 @@ def is_finished(run_dir: pathlib.Path, resolved: dict[str, Any] | None = None) -
         return False
     if m.get("status") != "ok":
         return False
-    return resolved is None or _canonical(m.get("config")) == _canonical(resolved)
+    if resolved is None:
+        return True
+    stored = dict(m.get("config") or {})
+    # An option added to RunConfig after the run was made counts as its default value.
+    defaults = {
+        f.name: f.default
+        for f in dataclasses.fields(RunConfig)
+        if f.default is not dataclasses.MISSING
+    }
+    for key, value in resolved.items():
+        if key not in stored and key in defaults and value == defaults[key]:
+            stored[key] = value
+    return _canonical(stored) == _canonical(resolved)
 
 
 def _run_one(

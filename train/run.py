@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import copy
 import json
 import os
 import pathlib
@@ -323,14 +324,12 @@ def train_run(
         venv = DummyVecEnv(fns)
         venv.seed(config.seed)
         algo_cls = _algo_class(config.algo, config.train_on_applied)
+        # A deep copy: SB3 adds keys to policy_kwargs in place, which would change the
+        # recorded configuration (and make a finished run look different on resume).
         model = algo_cls(
-            resolved["policy"],
-            venv,
-            seed=config.seed,
-            device=config.device,
-            verbose=0,
-            **resolved["algo_kwargs"],
-        )
+            resolved["policy"], venv, seed=config.seed, device=config.device, verbose=0,
+            **copy.deepcopy(resolved["algo_kwargs"]),
+        )  # fmt: skip
         model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
         callback = SafetyCallback()
         t0 = time.perf_counter()

@@ -54,3 +54,18 @@ def test_run_config_validation(kw, msg):
     args = {"algo": "ppo", "env_id": "SafeJoint/PlanarReach-v0", **kw}
     with pytest.raises(ConfigError, match=msg):
         RunConfig(**args)
+
+
+def test_recorded_config_is_not_mutated_by_sb3(tmp_path):
+    """SAC adds use_sde to policy_kwargs in place: the run must record the pristine config."""
+    import json
+
+    from train.compare import is_finished
+    from train.run import train_run
+
+    cfg = RunConfig(algo="sac", env_id="SafeJoint/SingleJoint-v0", timesteps=50, eval_episodes=0,
+                    hyperparams={"learning_starts": 100, "policy_kwargs": {"net_arch": [8]}})  # fmt: skip
+    train_run(cfg, tmp_path)
+    stored = json.loads((tmp_path / "metrics.json").read_text())["config"]
+    assert stored["algo_kwargs"]["policy_kwargs"] == {"net_arch": [8]}
+    assert is_finished(tmp_path, cfg.resolved())
