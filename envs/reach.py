@@ -200,6 +200,12 @@ class ReachEnv(MujocoEnv):
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
         self._qadr = np.array([self.model.joint(j).qposadr[0] for j in self.joint_names])
         self._dadr = np.array([self.model.joint(j).dofadr[0] for j in self.joint_names])
+        contiguous = (np.diff(self._qadr) == 1).all() and (np.diff(self._dadr) == 1).all()
+        self._view_slices = (
+            (slice(self._qadr[0], self._qadr[0] + n), slice(self._dadr[0], self._dadr[0] + n))
+            if contiguous
+            else None
+        )
         self._ee_site = self.model.site(built.ee_site).id
         self._target_mocap = self.model.body(built.target_body).mocapid[0]
         self._ddq_max = self.joint_limits.ddq_max.copy()
@@ -241,14 +247,11 @@ class ReachEnv(MujocoEnv):
         Unlike :meth:`joint_state` they are not copies: they follow the simulation.
         Batched readers (the vector shield) use them to avoid per-step allocations.
         """
-        if type(self).joint_state is not ReachEnv.joint_state:
-            return None  # a subclass reads its state its own way: respect it
-        qa, da = self._qadr, self._dadr
-        n = len(qa)
-        if not ((np.diff(qa) == 1).all() and (np.diff(da) == 1).all()):
-            return None
-        q = self.data.qpos[qa[0] : qa[0] + n]
-        dq = self.data.qvel[da[0] : da[0] + n]
+        if self._view_slices is None or type(self).joint_state is not ReachEnv.joint_state:
+            return None  # not contiguous, or a subclass reads its state its own way
+        sq, sv = self._view_slices
+        q = self.data.qpos[sq]
+        dq = self.data.qvel[sv]
         q.flags.writeable = False
         dq.flags.writeable = False
         return q, dq

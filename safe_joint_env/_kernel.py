@@ -412,7 +412,15 @@ if COMPILED:
     _joint_bounds = _numba.njit(cache=True, error_model="numpy", inline="always")(joint_bounds)
     joint_bounds = _joint_bounds
     _prange = _numba.prange  # a plain range where parallel=False
-    bounds_loop_parallel = _numba.njit(cache=True, error_model="numpy", parallel=True)(bounds_loop)
+    # A distinct function object and name: numba's on-disk cache is keyed by the
+    # function's name, and the serial compilation must not be loaded in its place.
+    bounds_loop_parallel = types.FunctionType(
+        bounds_loop.__code__, globals(), "bounds_loop_parallel"
+    )
+    bounds_loop_parallel.__qualname__ = "bounds_loop_parallel"
+    bounds_loop_parallel = _numba.njit(cache=True, error_model="numpy", parallel=True)(
+        bounds_loop_parallel
+    )
     bounds_loop = _jit(bounds_loop)
     detail_loop = _jit(detail_loop)
     viable_loop = _jit(viable_loop)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -102,36 +103,8 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         self.on_invalid_action = on_invalid_action
         self._ddq = limits.ddq_max
         self._map = LinearActionMap(env.single_action_space, self._ddq)
-        if state_fn is not None:
-            self._read = lambda: state_fn(env)
-        elif isinstance(env, SyncVectorEnv):
-            q_buf = np.empty((env.num_envs, n))
-            dq_buf = np.empty((env.num_envs, n))
-            views_fn = [getattr(e.unwrapped, "joint_state_views", None) for e in env.envs]
-            if all(callable(f) and f() is not None for f in views_fn):
-                rows = [(q_buf[i], dq_buf[i], f) for i, f in enumerate(views_fn)]
-
-                def read() -> tuple[NDArray, NDArray]:
-                    for qb, db, f in rows:  # live views into each MjData, no copies
-                        qb[:], db[:] = f()  # type: ignore[misc]
-                    return q_buf, dq_buf
-
-            else:
-                readers = [e.unwrapped.joint_state for e in env.envs]
-
-                def read() -> tuple[NDArray, NDArray]:
-                    for i, r in enumerate(readers):
-                        q_buf[i], dq_buf[i] = r()
-                    return q_buf, dq_buf
-
-            self._read = read
-        else:
-
-            def read_call() -> tuple[NDArray, NDArray]:
-                states = env.call("joint_state")
-                return np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
-
-            self._read = read_call
+        self._state_fn = state_fn
+        self._read = self._make_reader()
         self._needs_reset = True
         # Gymnasium's default NEXT_STEP autoreset ignores the action of a sub-env whose
         # episode ended at the previous step (it resets instead): no shield on that step.
@@ -140,6 +113,52 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             "NEXT_STEP"
         )
         self._resetting = np.zeros(env.num_envs, dtype=bool)
+
+    def _make_reader(self) -> Callable[[], tuple[Any, Any]]:
+        """How to read every sub-env's (q, dq) as (num_envs, n) arrays."""
+        env, n, state_fn = self.env, self.joint_limits.n, self._state_fn
+        if state_fn is not None:
+            return lambda: state_fn(env)
+        if not isinstance(env, SyncVectorEnv):
+
+            def read_call() -> tuple[NDArray, NDArray]:
+                states = env.call("joint_state")
+                return np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
+
+            return read_call
+        q_buf = np.empty((env.num_envs, n))
+        dq_buf = np.empty((env.num_envs, n))
+        views_fn = [getattr(e.unwrapped, "joint_state_views", None) for e in env.envs]
+        views = [f() if callable(f) else None for f in views_fn]
+        if all(v is not None for v in views):
+            # Live views into each sub-env's MjData, taken once (its buffers never move;
+            # __deepcopy__ takes them again from the copies).
+            rows = [(q_buf[i], dq_buf[i], v[0], v[1]) for i, v in enumerate(views)]  # type: ignore[index]
+
+            def read() -> tuple[NDArray, NDArray]:
+                for qb, db, qv, dv in rows:
+                    qb[:] = qv
+                    db[:] = dv
+                return q_buf, dq_buf
+
+            return read
+        readers = [e.unwrapped.joint_state for e in env.envs]
+
+        def read_copies() -> tuple[NDArray, NDArray]:
+            for i, r in enumerate(readers):
+                q_buf[i], dq_buf[i] = r()
+            return q_buf, dq_buf
+
+        return read_copies
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> VectorJointLimitShield:
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            if key != "_read":
+                new.__dict__[key] = copy.deepcopy(value, memo)
+        new._read = new._make_reader()  # the copy reads its own simulators
+        return new
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset all sub-envs."""

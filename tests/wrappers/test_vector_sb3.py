@@ -182,3 +182,19 @@ def test_deepcopy_and_overridden_joint_state_are_respected():
     sh.reset(seed=0, options={"q0": [1.5], "dq0": [0.0]})
     _, info = sh.shield(np.array([1.0]))
     assert info["shield_upper"][0] <= 0.0  # at q = 2.0 by the override: no room to accelerate
+
+
+def test_deepcopied_vector_shield_reads_its_own_simulators():
+    import copy
+
+    vec = VectorJointLimitShield(
+        gym.make_vec("SafeJoint/SingleJoint-v0", num_envs=2, vectorization_mode="sync")
+    )
+    vec.reset(seed=0)
+    clone = copy.deepcopy(vec)
+    for e in clone.env.envs:
+        e.unwrapped.set_joint_state([1.99], [3.0])
+    _, _, _, _, infos = clone.step(np.ones((2, 1)))
+    assert (infos["shield_upper"] == -10.0).all()
+    _, _, _, _, infos = vec.step(np.ones((2, 1)))
+    assert (infos["shield_upper"] > -10.0).all()  # the original is untouched
