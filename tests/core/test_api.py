@@ -307,3 +307,13 @@ def test_naive_method_is_not_held_to_max_disturbance():
     acc_bounds([0.0], [0.0], lim, 0.1, method="naive")
     with pytest.raises(DisturbanceError, match="exceeds the admissible maximum"):
         acc_bounds([0.0], [0.0], lim, 0.1)  # the viability method's guarantee is void here
+
+
+@pytest.mark.parametrize("method", ["viability", "naive"])
+def test_box_always_inside_the_acceleration_limits(method):
+    rng = np.random.default_rng(9)
+    qr = PANDA.q_max - PANDA.q_min
+    q = rng.uniform(PANDA.q_min - 0.5 * qr, PANDA.q_max + 0.5 * qr, (20_000, 7))
+    dq = rng.uniform(-2 * PANDA.dq_max, 2 * PANDA.dq_max, (20_000, 7))
+    lo, hi = acc_bounds(q, dq, PANDA, 0.1, max_disturbance(PANDA, 0.1), method)
+    assert (-PANDA.ddq_max <= lo).all() and (lo <= hi).all() and (hi <= PANDA.ddq_max).all()
