@@ -139,6 +139,7 @@ def run_sweep(
     hyperparams_file: str | None = None,
     command: str = "",
     progress: bool = True,
+    _worker: Any = None,
 ) -> list[dict[str, Any]]:
     """Run every unfinished run of ``sweep`` under ``out/runs/``; return their statuses.
 
@@ -163,9 +164,10 @@ def run_sweep(
         n = workers or os.cpu_count() or 1
         # A worker that dies (segfault, OOM kill) breaks the whole pool: the runs it took
         # down are retried one at a time, where only the culprit can fail again.
-        retry = _local_pool(todo, n, hyperparams_file, command, results, bar)
+        worker = _worker or _run_one
+        retry = _local_pool(todo, n, hyperparams_file, command, results, bar, worker)
         for item in retry:
-            again = _local_pool([item], 1, hyperparams_file, command, results, bar)
+            again = _local_pool([item], 1, hyperparams_file, command, results, bar, worker)
             for cfg_dict, run_dir in again:
                 path = pathlib.Path(run_dir) / ERROR_FILE
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -192,12 +194,12 @@ def run_sweep(
     return results
 
 
-def _local_pool(todo, workers, hyperparams_file, command, results, bar):  # type: ignore[no-untyped-def]
+def _local_pool(todo, workers, hyperparams_file, command, results, bar, worker=_run_one):  # type: ignore[no-untyped-def]
     """Run ``todo`` on a fresh process pool; return the items lost to a broken pool."""
     lost = []
     ctx = mp.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
-        futs = {pool.submit(_run_one, c, d, hyperparams_file, command): (c, d) for c, d in todo}
+        futs = {pool.submit(worker, c, d, hyperparams_file, command): (c, d) for c, d in todo}
         for fut in cf.as_completed(futs):
             try:
                 results.append(fut.result())
