@@ -14,6 +14,7 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from numpy.typing import ArrayLike, NDArray
 
+from envs import _substeps
 from envs.models import load_spec
 from safe_joint_env import JointLimits, _kernel, is_viable, max_disturbance
 
@@ -215,7 +216,9 @@ class ReachEnv(MujocoEnv):
         self._buf = [np.empty(n) for _ in range(5)]
         self._ctrl_model: mujoco.MjModel | None = None
         self._ctrl_data: mujoco.MjData | None = None
+        self._compiled_substeps = False
         if dynamics == "torque":
+            self._compiled_substeps = _substeps.AVAILABLE and hasattr(self.model, "_address")
             if model_error is not None:
                 self._ctrl_model = copy.deepcopy(self.model)
                 self._ctrl_model.body_mass[:] *= model_error.mass_scale
@@ -421,11 +424,62 @@ class ReachEnv(MujocoEnv):
         tau = self._tau
         cm, cd = self._ctrl_model, self._ctrl_data
         qpos, qvel = d.qpos, d.qvel
+        if self._compiled_substeps:
+            # Extremes start from the step's initial state and are updated per substep.
+            lo, hi, vmax = q0.copy(), q0.copy(), np.abs(dq0)
+            err, vprev = np.zeros_like(q0), dq0.copy()
+            h = m.opt.timestep
+            if cm is None:
+                _substeps.exact_substeps(
+                    m._address, d._address, k_sub, tau, acc_full, d.qfrc_bias, d.qfrc_passive,
+                    d.qfrc_applied, qpos, qvel, qa, da, 1.0 / h, lo, hi, vmax, err, vprev,
+                )  # fmt: skip
+            else:
+                assert cd is not None
+                _substeps.inverse_substeps(
+                    m._address, d._address, cm._address, cd._address, k_sub, acc_full, d.qfrc_applied,
+                    qpos, qvel, cd.qpos, cd.qvel, cd.qacc, cd.qfrc_inverse, qa, da, 1.0 / h,
+                    lo, hi, vmax, err, vprev,
+                )  # fmt: skip
+            mujoco.mj_kinematics(m, d)
+            dt = self.dt
+            return {
+                "joint_q_min": lo,
+                "joint_q_max": hi,
+                "joint_dq_abs_max": vmax,
+                "acc_command": acc,
+                "acc_error_max": err,
+                "q_zoh_error": qpos[qa] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
+            }
+        self._python_substeps(acc_full, qs, vs)
+        mujoco.mj_kinematics(m, d)
+        dt = self.dt
+        h = m.opt.timestep
+        q_sub = qs[:, qa]
+        v_sub = vs[:, da]
+        return {
+            "joint_q_min": np.minimum(q0, q_sub.min(axis=0)),
+            "joint_q_max": np.maximum(q0, q_sub.max(axis=0)),
+            "joint_dq_abs_max": np.maximum(np.abs(dq0), np.abs(v_sub).max(axis=0)),
+            "acc_command": acc,
+            # Euler: qvel += h qacc, so the realised acceleration is the velocity increment / h.
+            "acc_error_max": np.abs(np.diff(v_sub, axis=0, prepend=dq0[None]) / h - acc).max(
+                axis=0
+            ),
+            "q_zoh_error": q_sub[-1] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
+        }
+
+    def _python_substeps(self, acc_full: NDArray[np.float64], qs: NDArray, vs: NDArray) -> None:
+        """The substep loop of :meth:`_step_torque` in Python (the compiled loop's reference)."""
+        m, d = self.model, self.data
+        tau = self._tau
+        cm, cd = self._ctrl_model, self._ctrl_data
+        qpos, qvel = d.qpos, d.qvel
         bias, passive, applied = d.qfrc_bias, d.qfrc_passive, d.qfrc_applied
         step1, step2, mul_m, add, sub = (
             mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_mulM, np.add, np.subtract
         )  # fmt: skip
-        for k in range(k_sub):
+        for k in range(self.frame_skip):
             if cm is None:
                 # Exact model: tau = M(q) a + bias - passive, from the state's own
                 # position/velocity stage (mj_step1), then integrate (mj_step2).
@@ -444,22 +498,6 @@ class ReachEnv(MujocoEnv):
                 mujoco.mj_step(m, d)
             qs[k] = qpos
             vs[k] = qvel
-        mujoco.mj_kinematics(m, d)
-        dt = self.dt
-        h = m.opt.timestep
-        q_sub = qs[:, qa]
-        v_sub = vs[:, da]
-        return {
-            "joint_q_min": np.minimum(q0, q_sub.min(axis=0)),
-            "joint_q_max": np.maximum(q0, q_sub.max(axis=0)),
-            "joint_dq_abs_max": np.maximum(np.abs(dq0), np.abs(v_sub).max(axis=0)),
-            "acc_command": acc,
-            # Euler: qvel += h qacc, so the realised acceleration is the velocity increment / h.
-            "acc_error_max": np.abs(np.diff(v_sub, axis=0, prepend=dq0[None]) / h - acc).max(
-                axis=0
-            ),
-            "q_zoh_error": q_sub[-1] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
-        }
 
 
 # ----------------------------------------------------------------------- model

@@ -274,3 +274,26 @@ def test_action_overflowing_to_inf_raises():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"Expected action \* ddq_max to be finite"):
         env.step(np.array([1.7e308]))
+
+
+@pytest.mark.parametrize("model_error", [None, ModelError(1.05, 1.05)])
+def test_compiled_torque_substeps_equal_the_python_loop(model_error):
+    from envs import _substeps
+
+    if not _substeps.AVAILABLE:
+        pytest.skip("compiled substeps unavailable on this platform")
+    a, b = (
+        make("SafeJoint/PandaReach-v0", dynamics="torque", model_error=model_error).unwrapped
+        for _ in range(2)
+    )
+    assert a._compiled_substeps
+    b._compiled_substeps = False
+    a.reset(seed=3)
+    b.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        act = rng.uniform(-1, 1, 7)
+        _, _, _, _, ia = a.step(act)
+        _, _, _, _, ib = b.step(act)
+        np.testing.assert_allclose(a.joint_state()[0], b.joint_state()[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ia["acc_error_max"], ib["acc_error_max"], rtol=0, atol=1e-9)
