@@ -207,6 +207,7 @@ class ReachEnv(MujocoEnv):
             if contiguous
             else None
         )
+        self._view_cache: tuple[int, tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None
         self._ee_site = self.model.site(built.ee_site).id
         self._target_mocap = self.model.body(built.target_body).mocapid[0]
         self._ddq_max = self.joint_limits.ddq_max.copy()
@@ -252,11 +253,16 @@ class ReachEnv(MujocoEnv):
         """
         if self._view_slices is None or type(self).joint_state is not ReachEnv.joint_state:
             return None  # not contiguous, or a subclass reads its state its own way
+        cache = self._view_cache
+        if cache is not None and cache[0] == id(self.data):
+            return cache[1]
         sq, sv = self._view_slices
         q = self.data.qpos[sq]
         dq = self.data.qvel[sv]
         q.flags.writeable = False
         dq.flags.writeable = False
+        # Keyed by the MjData object: a deep-copied env has a new one and rebuilds.
+        self._view_cache = (id(self.data), (q, dq))
         return q, dq
 
     def set_joint_state(self, q: ArrayLike, dq: ArrayLike) -> None:
