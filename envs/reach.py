@@ -225,8 +225,6 @@ class ReachEnv(MujocoEnv):
                 self._ctrl_model.body_mass[:] *= model_error.mass_scale
                 self._ctrl_model.body_inertia[:] *= model_error.inertia_scale
                 self._ctrl_data = mujoco.MjData(self._ctrl_model)
-            self._sub_q = np.empty((frame_skip, self.model.nq))
-            self._sub_v = np.empty((frame_skip, self.model.nv))
             self._tau = np.empty(self.model.nv)
 
     # ------------------------------------------------------------------ setup
@@ -425,67 +423,58 @@ class ReachEnv(MujocoEnv):
         dq0 = d.qvel[da].copy()
         acc_full = np.zeros(m.nv)
         acc_full[da] = acc
-        k_sub = self.frame_skip
-        qs, vs = self._sub_q, self._sub_v
-        tau = self._tau
+        # The step's extremes start from its initial state and are updated per substep.
+        lo, hi, vmax = q0.copy(), q0.copy(), np.abs(dq0)
+        err, vprev = np.zeros_like(q0), dq0.copy()
+        inv_h = 1.0 / m.opt.timestep
         cm, cd = self._ctrl_model, self._ctrl_data
-        qpos, qvel = d.qpos, d.qvel
-        if self._compiled_substeps:
-            # Extremes start from the step's initial state and are updated per substep.
-            lo, hi, vmax = q0.copy(), q0.copy(), np.abs(dq0)
-            err, vprev = np.zeros_like(q0), dq0.copy()
-            h = m.opt.timestep
-            if cm is None:
-                _substeps.exact_substeps(
-                    m._address, d._address, k_sub, tau, acc_full, d.qfrc_bias, d.qfrc_passive,
-                    d.qfrc_applied, qpos, qvel, qa, da, 1.0 / h, lo, hi, vmax, err, vprev,
-                )  # fmt: skip
-            else:
-                assert cd is not None
-                _substeps.inverse_substeps(
-                    m._address, d._address, cm._address, cd._address, k_sub, acc_full, d.qfrc_applied,
-                    qpos, qvel, cd.qpos, cd.qvel, cd.qacc, cd.qfrc_inverse, qa, da, 1.0 / h,
-                    lo, hi, vmax, err, vprev,
-                )  # fmt: skip
-            mujoco.mj_kinematics(m, d)
-            dt = self.dt
-            return {
-                "joint_q_min": lo,
-                "joint_q_max": hi,
-                "joint_dq_abs_max": vmax,
-                "acc_command": acc,
-                "acc_error_max": err,
-                "q_zoh_error": qpos[qa] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
-            }
-        self._python_substeps(acc_full, qs, vs)
+        if not self._compiled_substeps:
+            self._python_substeps(acc_full, lo, hi, vmax, err, vprev)
+        elif cm is None:
+            _substeps.exact_substeps(
+                m._address, d._address, self.frame_skip, self._tau, acc_full, d.qfrc_bias,
+                d.qfrc_passive, d.qfrc_applied, d.qpos, d.qvel, qa, da, inv_h, lo, hi, vmax, err, vprev,
+            )  # fmt: skip
+        else:
+            assert cd is not None
+            _substeps.inverse_substeps(
+                m._address, d._address, cm._address, cd._address, self.frame_skip, acc_full,
+                d.qfrc_applied, d.qpos, d.qvel, cd.qpos, cd.qvel, cd.qacc, cd.qfrc_inverse, qa, da,
+                inv_h, lo, hi, vmax, err, vprev,
+            )  # fmt: skip
         mujoco.mj_kinematics(m, d)
         dt = self.dt
-        h = m.opt.timestep
-        q_sub = qs[:, qa]
-        v_sub = vs[:, da]
         return {
-            "joint_q_min": np.minimum(q0, q_sub.min(axis=0)),
-            "joint_q_max": np.maximum(q0, q_sub.max(axis=0)),
-            "joint_dq_abs_max": np.maximum(np.abs(dq0), np.abs(v_sub).max(axis=0)),
+            "joint_q_min": lo,
+            "joint_q_max": hi,
+            "joint_dq_abs_max": vmax,
             "acc_command": acc,
-            # Euler: qvel += h qacc, so the realised acceleration is the velocity increment / h.
-            "acc_error_max": np.abs(np.diff(v_sub, axis=0, prepend=dq0[None]) / h - acc).max(
-                axis=0
-            ),
-            "q_zoh_error": q_sub[-1] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
+            "acc_error_max": err,
+            "q_zoh_error": d.qpos[qa] - (q0 + dt * dq0 + 0.5 * dt * dt * acc),
         }
 
-    def _python_substeps(self, acc_full: NDArray[np.float64], qs: NDArray, vs: NDArray) -> None:
-        """The substep loop of :meth:`_step_torque` in Python (the compiled loop's reference)."""
+    def _python_substeps(
+        self, acc_full: NDArray[np.float64], lo: NDArray, hi: NDArray, vmax: NDArray, err: NDArray,
+        vprev: NDArray,
+    ) -> None:  # fmt: skip
+        """The substep loop of :meth:`_step_torque` in Python (the compiled loop's reference).
+
+        Updates the extremes in place like ``envs._substeps``: position range, peak
+        speed and the largest realised-minus-commanded acceleration (Euler: the velocity
+        increment over the substep divided by its length).
+        """
         m, d = self.model, self.data
         tau = self._tau
         cm, cd = self._ctrl_model, self._ctrl_data
         qpos, qvel = d.qpos, d.qvel
+        qa, da = self._qadr, self._dadr
+        acc = acc_full[da]
+        inv_h = 1.0 / m.opt.timestep
         bias, passive, applied = d.qfrc_bias, d.qfrc_passive, d.qfrc_applied
         step1, step2, mul_m, add, sub = (
             mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_mulM, np.add, np.subtract
         )  # fmt: skip
-        for k in range(self.frame_skip):
+        for _ in range(self.frame_skip):
             if cm is None:
                 # Exact model: tau = M(q) a + bias - passive, from the state's own
                 # position/velocity stage (mj_step1), then integrate (mj_step2).
@@ -502,8 +491,12 @@ class ReachEnv(MujocoEnv):
                 mujoco.mj_inverse(cm, cd)
                 applied[:] = cd.qfrc_inverse
                 mujoco.mj_step(m, d)
-            qs[k] = qpos
-            vs[k] = qvel
+            q, v = qpos[qa], qvel[da]
+            np.minimum(lo, q, out=lo)
+            np.maximum(hi, q, out=hi)
+            np.maximum(vmax, np.abs(v), out=vmax)
+            np.maximum(err, np.abs((v - vprev) * inv_h - acc), out=err)
+            vprev[:] = v
 
 
 # ----------------------------------------------------------------------- model

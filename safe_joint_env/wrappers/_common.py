@@ -9,9 +9,11 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safe_joint_env import _kernel
+from safe_joint_env.bounds import AccelerationBounds
 from safe_joint_env.limits import JointLimits
 
-__all__ = ["JointAccess", "LinearActionMap", "resolve_joint_access"]
+__all__ = ["JointAccess", "LinearActionMap", "resolve_joint_access", "run_shield_kernel"]
 
 StateFn = Callable[[gym.Env], tuple[ArrayLike, ArrayLike]]
 
@@ -45,6 +47,36 @@ class LinearActionMap:
     def to_action(self, acc: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commanded acceleration, rad/s^2 -> action (agent units)."""
         return acc * self._inv + self.center
+
+
+def run_shield_kernel(
+    bounds: AccelerationBounds,
+    q: ArrayLike,
+    dq: ArrayLike,
+    actions: NDArray[np.float64],
+    center: NDArray[np.float64],
+    half: NDArray[np.float64],
+    scale: bool,
+    brake: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """One call of :func:`safe_joint_env._kernel.shield_loop` for states and actions (m, n).
+
+    Shared by the per-env and the vector shield. Returns ``(out, flags, bad_actions)``
+    (see the kernel's ``OUT_*``/``FLAG_*`` rows); a non-finite state raises the
+    ``StateError`` of ``bounds`` naming the joint and value.
+    """
+    m, n = actions.shape
+    q2 = np.asarray(q, dtype=np.float64).reshape(m, n)
+    dq2 = np.asarray(dq, dtype=np.float64).reshape(m, n)
+    out = np.empty((_kernel.OUT_ROWS, m, n))
+    flags = np.empty((_kernel.FLAG_ROWS, m))
+    bad_states, bad_actions = _kernel.shield_loop(
+        q2, dq2, actions, bounds._params, bounds.dt, bounds.method == "naive", center, half, scale, brake,
+        out, flags,
+    )  # fmt: skip
+    if bad_states:
+        bounds(q2, dq2)  # raises the StateError naming the joint and value
+    return out, flags, bad_actions
 
 
 class JointAccess:

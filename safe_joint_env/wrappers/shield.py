@@ -12,7 +12,12 @@ from numpy.typing import ArrayLike, NDArray
 from safe_joint_env import _kernel
 from safe_joint_env.bounds import AccelerationBounds, Constraint, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import LinearActionMap, StateFn, resolve_joint_access
+from safe_joint_env.wrappers._common import (
+    LinearActionMap,
+    StateFn,
+    resolve_joint_access,
+    run_shield_kernel,
+)
 
 __all__ = ["JointLimitShield", "Projection"]
 
@@ -189,25 +194,9 @@ class JointLimitShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         raw = a
         if self._custom_map:
             a = np.asarray(self._to_acc(a), dtype=np.float64).reshape(n)  # accelerations
-        out = np.empty((_kernel.OUT_ROWS, 1, n))
-        flags = np.empty((_kernel.FLAG_ROWS, 1))
-        b = self.bounds
-        bad_states, bad_actions = _kernel.shield_loop(
-            np.asarray(q, dtype=np.float64).reshape(1, n),
-            np.asarray(dq, dtype=np.float64).reshape(1, n),
-            a.reshape(1, n),
-            b._params,
-            b.dt,
-            self._naive,
-            self._center,
-            self._half,
-            self._scale,
-            self._brake,
-            out,
-            flags,
+        out, flags, bad_actions = run_shield_kernel(
+            self.bounds, q, dq, a.reshape(1, n), self._center, self._half, self._scale, self._brake
         )
-        if bad_states:
-            b(q, dq)  # raises the StateError naming the joint and value
         if bad_actions:
             j = int(np.flatnonzero(~np.isfinite(a))[0])
             what = "" if raw is a else f" (action_to_acc gave {a[j]})"

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from safe_joint_env import _kernel
 from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import LinearActionMap
+from safe_joint_env.wrappers._common import LinearActionMap, run_shield_kernel
 from safe_joint_env.wrappers.shield import INVALID_ACTION_MODES, PROJECTIONS, Projection
 
 __all__ = ["VectorJointLimitShield"]
@@ -176,26 +176,11 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if a.shape != shape:
             raise ValueError(f"Expected actions of shape {shape}, got {a.shape}")
         q, dq = self._read()
-        m, n = shape
-        out = np.empty((_kernel.OUT_ROWS, m, n))
-        flags = np.empty((_kernel.FLAG_ROWS, m))
         b = self.bounds
-        bad_states, bad_actions = _kernel.shield_loop(
-            np.ascontiguousarray(q, dtype=np.float64),
-            np.ascontiguousarray(dq, dtype=np.float64),
-            a,
-            b._params,
-            b.dt,
-            b.method == "naive",
-            self._map.center,
-            self._map.half,
-            self.projection == "scale",
+        out, flags, bad_actions = run_shield_kernel(
+            b, q, dq, a, self._map.center, self._map.half, self.projection == "scale",
             self.on_invalid_action == "brake",
-            out,
-            flags,
-        )
-        if bad_states:
-            b(q, dq)  # raises the StateError naming the joint and value
+        )  # fmt: skip
         if bad_actions:
             i, j = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(
