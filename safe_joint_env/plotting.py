@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from safe_joint_env.bounds import Constraint, acc_bounds_detail, is_viable
+from safe_joint_env.bounds import Constraint, acc_bounds_detail
 from safe_joint_env.limits import JointLimits
 
 __all__ = [
@@ -170,14 +170,3 @@ def plot_rollout(
         ax.legend(loc="lower right", fontsize=7)
     axes[-1].set_xlabel("t [s]")
     return axes
-
-
-def viable_fraction(
-    limits: JointLimits, w_max: float, joint: int = 0, samples: int = 200_000
-) -> float:
-    """Share of the feasible box inside the robust kernel (a Monte-Carlo estimate)."""
-    lim = _one(limits, joint)
-    rng = np.random.default_rng(0)
-    q = rng.uniform(lim.q_min[0], lim.q_max[0], (samples, 1))
-    dq = rng.uniform(-lim.dq_max[0], lim.dq_max[0], (samples, 1))
-    return float(is_viable(q, dq, lim, w_max).mean())
