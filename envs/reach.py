@@ -440,11 +440,11 @@ class ReachEnv(MujocoEnv):
         Unlike :meth:`joint_state` they are not copies: they follow the simulation.
         Batched readers (the vector shield) use them to avoid per-step allocations.
         """
-        if self._view_slices is None or type(self).joint_state is not ReachEnv.joint_state:
-            return None  # not contiguous, or a subclass reads its state its own way
-        cache = self._view_cache
+        cache = self._view_cache  # only ever set past the checks below
         if cache is not None and cache[0] == id(self.data):
             return cache[1]
+        if self._view_slices is None or type(self).joint_state is not ReachEnv.joint_state:
+            return None  # not contiguous, or a subclass reads its state its own way
         sq, sv = self._view_slices
         q = self.data.qpos[sq]
         dq = self.data.qvel[sv]

@@ -28,6 +28,7 @@ from safe_joint_env.wrappers._common import (
 
 __all__ = ["INFO_MODES", "LEAN_KEYS", "InfoMode", "JointLimitShield", "Projection"]
 
+_F64 = np.dtype(np.float64)
 Projection = Literal["clip", "scale"]
 PROJECTIONS: tuple[str, ...] = ("clip", "scale")
 INVALID_ACTION_MODES: tuple[str, ...] = ("raise", "brake")
@@ -205,17 +206,27 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             self.bounds, self._map.center, self._map.half, projection == "scale",
             on_invalid_action == "brake",
         )  # fmt: skip
-        o = 7 * n + 8  # the kernel's out rows in the work buffer (see _common._work_layout)
-        self._out = slice(o, o + 8 * n)
-        self._act = slice(o + 4 * n, o + 5 * n)
-        self._app = slice(o + 3 * n, o + 4 * n)
         self._shape = (n,)
+        self._bind_views()
         self._budget = self.bounds.w_max + 1e-12 * self.joint_limits.ddq_max
         # An AccelerationDisturbance below whose bound fits the budget cannot exceed it:
         # then only a reported acc_error_max needs the per-step comparison.
         self._w_static_ok = find_disturbance_bound(env, self._budget)
         self._needs_reset = True
         self._check_command = True  # cross-check the env's acc_command (see _check_executed)
+
+    def _bind_views(self) -> None:
+        """Views of the kernel's out rows in ``self._work`` (see ``_common._work_layout``)."""
+        n = self.joint_limits.n
+        o = 7 * n + 8
+        self._out_view = self._work[o : o + 8 * n]
+        self._act_view = self._work[o + 4 * n : o + 5 * n]
+        self._app_view = self._work[o + 3 * n : o + 4 * n]
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # deepcopy/pickle copy the views apart from the copied work buffer: bind them anew
+        self.__dict__.update(state)
+        self._bind_views()
 
     # ----------------------------------------------------------------- gym API
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
@@ -250,9 +261,10 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         info["reward_task"] = reward
         if (self._check_command or self._custom_map) and "acc_command" in info:
             self._check_executed(info)
-        if "acc_error_max" in info or ("disturbance_w" in info and not self._w_static_ok):
+        has_w = "disturbance_w" in info
+        if "acc_error_max" in info or (has_w and not self._w_static_ok):
             info["disturbance_over_budget"] = disturbance_over_budget(info, self._budget)
-        elif "disturbance_w" in info:
+        elif has_w:
             info["disturbance_over_budget"] = False
         return obs, float(reward) - penalty, terminated, truncated, info
 
@@ -268,7 +280,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
                 differs from the applied acceleration by more than ``1e-9 ddq_max``.
         """
         self._check_command = False
-        applied = self._work[self._app]
+        applied = self._app_view
         executed = np.asarray(info["acc_command"], dtype=np.float64)
         if "disturbance_w" in info:
             executed = executed - np.asarray(info["disturbance_w"], dtype=np.float64)
@@ -309,9 +321,16 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         The tuple is ``(bad_states, bad_actions, correction, intervened, viable, invalid)``.
         """
         # read only: the caller's array stays untouched
-        a = np.ascontiguousarray(check_real(action, "JointLimitShield"), dtype=np.float64)
-        if a.shape != self._shape:
-            raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")
+        a = action
+        if not (
+            type(a) is np.ndarray
+            and a.dtype is _F64
+            and a.shape == self._shape
+            and a.flags.c_contiguous
+        ):  # the fast path above is the usual agent action: float64 (n,), contiguous
+            a = np.ascontiguousarray(check_real(action, "JointLimitShield"), dtype=np.float64)
+            if a.shape != self._shape:
+                raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")
         q, dq = self._read_state()
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
@@ -319,8 +338,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         if r[0] or r[1]:
             self._raise_bad(q, dq, a, acc, r[0])
         if self._custom_map:
-            return self._map.to_action_checked(self._work[self._app].copy()), r
-        return self._work[self._act].copy(), r
+            return self._map.to_action_checked(self._app_view.copy()), r
+        return self._act_view.copy(), r
 
     def _raise_bad(self, q: Any, dq: Any, a: NDArray, acc: NDArray, bad_states: int) -> None:
         if bad_states:
@@ -332,7 +351,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         )
 
     def _full_info(self, applied_action: NDArray[np.float64], r: tuple[Any, ...]) -> dict[str, Any]:
-        o = self._work[self._out].reshape(_kernel.OUT_ROWS, -1).copy()
+        o = self._out_view.reshape(_kernel.OUT_ROWS, -1).copy()
         return {
             "shield_acc_proposed": o[_kernel.OUT_PROPOSED],
             "shield_acc_applied": o[_kernel.OUT_APPLIED],

@@ -1,6 +1,8 @@
 """info="lean": the same applied actions as the full shield, only the scalar keys (issue 13)."""
 
+import copy
 import os
+import pickle
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -107,8 +109,25 @@ def test_the_shield_box_is_the_public_api_box_on_random_states(env_id, projectio
     )
     for i in range(m):
         r = row_step(q[i], dq[i], a[i], sh._work)
-        o = sh._work[sh._out].reshape(8, n)
+        o = sh._out_view.reshape(8, n)
         np.testing.assert_array_equal(o[0], lo[i])
         np.testing.assert_array_equal(o[1], hi[i])
         np.testing.assert_array_equal(o, out[:, i])
         assert r[2] == flags[0, i] and r[4] == bool(flags[2, i])
+
+
+@pytest.mark.parametrize("copier", [copy.deepcopy, lambda s: pickle.loads(pickle.dumps(s))])
+def test_a_copied_shield_reads_its_own_kernel_output(copier) -> None:
+    """The out-row views are bound anew on copies: a copy must not return stale actions."""
+    env = gym.make("SafeJoint/PlanarReach-v0").unwrapped
+    sh = JointLimitShield(env, w_max=0.0, info="lean")
+    sh.reset(seed=3)
+    twin = copier(sh)
+    assert np.shares_memory(twin._act_view, twin._work)
+    assert not np.shares_memory(twin._act_view, sh._work)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-1, 1, env.action_space.shape)
+        _, _, _, _, i1 = sh.step(a)
+        _, _, _, _, i2 = twin.step(a)
+        np.testing.assert_array_equal(i1["shield_action_applied"], i2["shield_action_applied"])
