@@ -10,7 +10,9 @@
    max_disturbance): the training pipeline's env stack
    (``safe_joint_env.train.run.make_env_fn``: the robust shield with ``info="lean"``)
    against the same stack without the shield, interleaved; ratio of median env steps
-   per CPU-second (target robust / none >= 0.97). ``--train-steps 0`` skips it.
+   per CPU-second (target robust / none >= 0.97); and the same ratio from its parts: the
+   env stack's extra CPU time per step with the shield (timed alone, interleaved) over
+   PPO's time per step without it. ``--train-steps 0`` skips it.
 
 All times are CPU time of the benchmark process (``time.process_time``; one process,
 one torch thread), so other load on a shared machine does not enter the ratios.
@@ -124,6 +126,37 @@ def train_steps_per_second(shield: str, steps: int, seed: int) -> float:
     return model.num_timesteps / cpu
 
 
+def stack_us(reps: int, steps: int = 500) -> dict[str, np.ndarray]:
+    """CPU us per env step of the training env stack (4 envs), none vs robust, interleaved.
+
+    The ``DummyVecEnv`` of :func:`train_steps_per_second` stepped with random float32
+    actions (SB3's action dtype), without the agent: the part of a training step that the
+    shield changes.
+    """
+    from safe_joint_env.train.run import make_env_fn
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (steps, 4, 3)).astype(np.float32)
+    fns = {}
+    for k in ("none", "robust"):
+        venv = DummyVecEnv(
+            [make_env_fn(TRAIN_ENV, k, "uniform", 1.0, "kinematic") for _ in range(4)]
+        )
+        venv.seed(0)
+        venv.reset()
+        i = [0]
+
+        def step(venv=venv, i=i) -> None:
+            i[0] = (i[0] + 1) % steps
+            venv.step(acts[i[0]])
+
+        for _ in range(steps):  # warm up (compiles, caches)
+            step()
+        fns[k] = step
+    return {k: v / 4 for k, v in interleaved(fns, reps, inner=steps).items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--reps", type=int, default=31, help="interleaved rounds of the step timing")
@@ -173,6 +206,21 @@ def main() -> None:
             print(f"| {k} | {tm[k]:.0f} | {runs} | {tm[k] / tm['none']:.3f} |")
         print()
         print(f"ratio robust / none: {tm['robust'] / tm['none']:.3f} (target >= 0.97)")
+
+        # The same ratio from its parts: the agent's compute per env step is the same with
+        # and without the shield (same network and batches), so the ratio is fixed by the
+        # env stack's extra cost; that is timed without the agent's noise.
+        ts = stack_us(max(7, args.reps // 3))
+        st = {k: float(np.median(v)) for k, v in ts.items()}
+        extra = float(np.median(ts["robust"] - ts["none"]))
+        per_step = 1e6 / tm["none"]
+        print()
+        print("| training env stack (4 envs, random actions) | none | robust | extra |")
+        print("|---|---|---|---|")
+        print(f"| CPU us per env step | {st['none']:.1f} | {st['robust']:.1f} | {extra:.2f} |")
+        print()
+        print(f"PPO with no shield: {per_step:.0f} us per env step, so the stack's extra cost "
+              f"gives robust / none = {per_step / (per_step + extra):.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -57,6 +57,8 @@ ERROR_FILE = "error.json"
 
 
 _IMMUTABLE = (bool, int, float, str, bytes, type(None), np.bool_, np.integer, np.floating)
+# The exact types of the usual info values: a set lookup before the isinstance walk.
+_IMMUTABLE_EXACT = frozenset({bool, int, float, str, bytes, type(None), np.bool_, np.float64})
 
 
 class StepInfo(dict):  # type: ignore[type-arg]
@@ -71,7 +73,10 @@ class StepInfo(dict):  # type: ignore[type-arg]
     def __deepcopy__(self, memo: dict[int, Any]) -> StepInfo:
         out = StepInfo()
         for k, v in self.items():
-            if type(v) is np.ndarray and not v.dtype.hasobject:
+            t = type(v)
+            if t in _IMMUTABLE_EXACT:
+                out[k] = v
+            elif t is np.ndarray and not v.dtype.hasobject:
                 out[k] = v.copy()
             elif isinstance(v, _IMMUTABLE):
                 out[k] = v
