@@ -43,7 +43,12 @@ SafeJoint/PlanarReach-v0:
   <<: *reach
   n_timesteps: 200000
 
+# PandaReach: the action is a joint-velocity target (action_mode joint_velocity, tracked
+# by acc = ddq_max (action - dq / dq_max) before the shield; docs/tasks.md). Robust
+# shield, seed 0, 500k steps: 0.94 success (0.86 with joint accelerations, results/full
+# at df4bf5e), 80 % training success after 219k steps (311k).
 SafeJoint/PandaReach-v0:
   <<: *reach
   n_timesteps: 500000
   policy_kwargs: {net_arch: [128, 128]}
+  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity}

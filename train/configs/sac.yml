@@ -29,7 +29,10 @@ SafeJoint/PlanarReach-v0:
   n_timesteps: 20000
   env_kwargs: {terminate_on_success: true}
 
+# PandaReach with joint-velocity targets (as in ppo.yml): robust shield, seed 0, 20k
+# steps, 0.50 success against 0.16 ± 0.07 with joint accelerations (results/full at
+# df4bf5e, 3 seeds).
 SafeJoint/PandaReach-v0:
   n_timesteps: 20000
   policy_kwargs: {net_arch: [256, 256]}
-  env_kwargs: {terminate_on_success: true}
+  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity}
