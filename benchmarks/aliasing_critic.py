@@ -93,10 +93,12 @@ def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
     q_prop = critic_q(model, obs_a, prop)
     q_app = critic_q(model, obs_a, app)
     out = np.abs(prop - app).max(axis=1) > 1e-9
-    sel = out if out.any() else np.zeros_like(out)
-    mean = (lambda x: float(np.mean(x[sel]))) if sel.any() else (lambda x: float("nan"))
+
+    def mean(x: np.ndarray) -> float:  # over the out-of-box steps (NaN if there are none)
+        return float(np.mean(x[out])) if out.any() else float("nan")
+
     return {
-        "steps": int(len(out)),
+        "steps": len(out),
         "out_of_box": float(out.mean()),
         "gap": mean(q_prop - q_app),
         "over_prop": mean(q_prop - ret),
