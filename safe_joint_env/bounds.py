@@ -424,9 +424,8 @@ class AccelerationBounds:
         # Eq. (2) has no guarantee to void: only the viability method is held to max_disturbance.
         self._w_max = _check_w_max(w_max, limits, None if self._naive else self._dt, bound)
         self._w_max.setflags(write=False)
-        # The kernel's full parameter array; ``_params`` (its first five rows: limits and
-        # w_max) is the layout the wrappers pass to ``_kernel.shield_loop``, which derives
-        # the other rows itself (same formulas, the default recovery).
+        # The kernel's full parameter array (the wrappers pass it to
+        # ``_kernel.shield_loop`` too); ``_params`` is its first five rows (limits, w_max).
         self._kparams = kernel_params(
             limits, self._dt, self._w_max, paper_recovery=recovery == "paper"
         )

@@ -106,7 +106,7 @@ def run_shield_kernel(
     out = np.empty((_kernel.OUT_ROWS, m, n))
     flags = np.empty((_kernel.FLAG_ROWS, m))
     bad_states, bad_actions = _kernel.shield_loop(
-        q2, dq2, actions, bounds._params, bounds.dt, bounds.method == "naive", center, half, scale, brake,
+        q2, dq2, actions, bounds._kparams, bounds.dt, bounds.method == "naive", center, half, scale, brake,
         out, flags,
     )  # fmt: skip
     if bad_states:
@@ -650,28 +650,34 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
 
 
 # ----------------------------------------------------------------- one env's shield step
-# Layout of the flat work buffer of one shield (n joints): the kernel's parameters, the
+# Layout of the flat work buffer of one shield (n joints): the kernel's parameter rows
+# (``_kernel.PARAM_ROWS``: limits, w_max and the derived slacks, computed once), the
 # action map, the scalars and flags, and the kernel's output rows. One flat buffer keeps
 # the compiled call at four array arguments (its dispatch cost grows with each argument).
-def _work_layout(n: int) -> dict[str, int]:
-    return {"params": 0, "center": 5 * n, "half": 6 * n, "cfg": 7 * n, "out": 7 * n + 8,
-            "size": 15 * n + 8}  # fmt: skip
+_P = _kernel.PARAM_ROWS
+
+
+def work_layout(n: int) -> dict[str, int]:
+    """Offsets of the parts of :func:`make_work`'s buffer for ``n`` joints."""
+    return {"params": 0, "center": _P * n, "half": (_P + 1) * n, "cfg": (_P + 2) * n,
+            "out": (_P + 2) * n + 8, "size": (_P + 10) * n + 8}  # fmt: skip
 
 
 def _row_step(q, dq, a, work):  # type: ignore[no-untyped-def]
     """``_kernel.shield_loop`` for one state (n,) with everything else in ``work``.
 
     Returns ``(bad_states, bad_actions, correction, intervened, viable, invalid)``; the
-    kernel's ``out`` rows (8, n) are written to ``work`` (see :func:`_work_layout`).
+    kernel's ``out`` rows (8, n) are written to ``work`` (see :func:`work_layout`).
     """
     n = q.shape[0]
-    p = work[: 7 * n].reshape((7, n))
-    c = work[7 * n : 7 * n + 8]
+    k = (_P + 2) * n
+    p = work[:k].reshape((_P + 2, n))
+    c = work[k : k + 8]
     flags = c[4:8].reshape((4, 1))
-    out = work[7 * n + 8 : 15 * n + 8].reshape((8, 1, n))
+    out = work[k + 8 : k + 8 + 8 * n].reshape((8, 1, n))
     bs, ba = _kernel.shield_loop(
-        q.reshape((1, n)), dq.reshape((1, n)), a.reshape((1, n)), p[:5], c[0], c[1] != 0.0,
-        p[5], p[6], c[2] != 0.0, c[3] != 0.0, out, flags,
+        q.reshape((1, n)), dq.reshape((1, n)), a.reshape((1, n)), p[:_P], c[0], c[1] != 0.0,
+        p[_P], p[_P + 1], c[2] != 0.0, c[3] != 0.0, out, flags,
     )  # fmt: skip
     return bs, ba, c[4], c[5] != 0.0, c[6] != 0.0, c[7] != 0.0
 
@@ -705,9 +711,9 @@ def make_work(
 ) -> NDArray[np.float64]:
     """The flat work buffer of :func:`row_step` for one shield."""
     n = bounds.limits.n
-    lay = _work_layout(n)
+    lay = work_layout(n)
     work = np.zeros(lay["size"])
-    work[: 5 * n] = bounds._params.reshape(-1)
+    work[: _P * n] = bounds._kparams.reshape(-1)
     work[lay["center"] : lay["center"] + n] = center
     work[lay["half"] : lay["half"] + n] = half
     work[lay["cfg"] : lay["cfg"] + 4] = (bounds.dt, bounds.method == "naive", scale, brake)

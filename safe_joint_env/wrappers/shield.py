@@ -24,6 +24,7 @@ from safe_joint_env.wrappers._common import (
     refuse_unknown_actions,
     resolve_joint_access,
     row_step,
+    work_layout,
 )
 
 __all__ = ["INFO_MODES", "LEAN_KEYS", "InfoMode", "JointLimitShield", "Projection"]
@@ -216,9 +217,9 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         self._check_command = True  # cross-check the env's acc_command (see _check_executed)
 
     def _bind_views(self) -> None:
-        """Views of the kernel's out rows in ``self._work`` (see ``_common._work_layout``)."""
+        """Views of the kernel's out rows in ``self._work`` (see ``_common.work_layout``)."""
         n = self.joint_limits.n
-        o = 7 * n + 8
+        o = work_layout(n)["out"]
         self._out_view = self._work[o : o + 8 * n]
         self._act_view = self._work[o + 4 * n : o + 5 * n]
         self._app_view = self._work[o + 3 * n : o + 4 * n]
