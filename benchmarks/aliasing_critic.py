@@ -113,6 +113,8 @@ def critic_loss_curve(run: pathlib.Path, points: int = 5) -> list[tuple[int, flo
 
     with open(run / "progress.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r.get("train/critic_loss")]
+    if not rows:
+        return []
     idx = np.linspace(0, len(rows) - 1, points).round().astype(int)
     return [
         (int(rows[i]["time/total_timesteps"]), float(rows[i]["train/critic_loss"])) for i in idx
