@@ -375,9 +375,21 @@ class ReachEnv(MujocoEnv):
             else None
         )
         self._view_cache: tuple[int, tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None
+        # Per-step reads and writes of the joint state: slices (views) when the joints are
+        # contiguous in qpos/qvel, else the address arrays (copies on read).
+        self._qi, self._vi = (
+            self._view_slices if self._view_slices is not None else (self._qadr, self._dadr)
+        )
         self._ee_site = self.model.site(built.ee_site).id
         self._target_mocap = self.model.body(built.target_body).mocapid[0]
         self._ddq_max = self.joint_limits.ddq_max.copy()
+        # _check_action's fast path: an action whose norm is at most this is finite, and
+        # neither acc = action * ddq_max nor the effort term can overflow. Kinematic
+        # acceleration mode only (torque mode checks action_limit): -1 turns it off.
+        quiet = min(1e150, 1e300 / float(self._ddq_max.max()))
+        fast = action_mode == "acceleration" and self.dynamics != "torque"
+        self._quiet_action_norm = quiet if fast else -1.0
+        self._quiet = False  # whether the last action took the fast path
         # Initial states must be viable for any admissible disturbance of the shield.
         self._w_reset = np.maximum(max_disturbance(self.joint_limits, self.dt), 0.0)
         self._dt = float(self.dt)  # the control period, s (MujocoEnv's dt is a property)
@@ -643,8 +655,8 @@ class ReachEnv(MujocoEnv):
     # ------------------------------------------------------------------- step
     def _get_obs(self) -> NDArray[np.float64] | dict[str, NDArray[np.float64]]:
         ee = self.data.site_xpos[self._ee_site]
-        q = self.data.qpos[self._qadr]
-        dq = self.data.qvel[self._dadr]
+        q = self.data.qpos[self._qi]
+        dq = self.data.qvel[self._vi]
         mode = self.observation_mode
         if mode == "raw":
             return np.concatenate((q, dq, ee, self._target, self._target - ee))
@@ -728,11 +740,13 @@ class ReachEnv(MujocoEnv):
         A per-env shield passes this and :meth:`acc_to_action` as its custom maps; both
         are evaluated at the state of the step about to be taken.
         """
-        return self.action_to_acc_at(action, self.data.qpos[self._qadr], self.data.qvel[self._dadr])
+        if self.action_mode == "acceleration":  # the state is not read
+            return np.asarray(action, dtype=np.float64) * self._ddq_max
+        return self.action_to_acc_at(action, self.data.qpos[self._qi], self.data.qvel[self._vi])
 
     def acc_to_action(self, acc: ArrayLike) -> NDArray[np.float64]:
         """:meth:`acc_to_action_at` at the current state (a shield's ``acc_to_action``)."""
-        return self.acc_to_action_at(acc, self.data.qpos[self._qadr], self.data.qvel[self._dadr])
+        return self.acc_to_action_at(acc, self.data.qpos[self._qi], self.data.qvel[self._vi])
 
     def _check_action(self, action: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(action, acc)`` as float64 (n,), or a ValueError naming the joint and value."""
@@ -740,6 +754,9 @@ class ReachEnv(MujocoEnv):
         n = self.n_joints
         if a.shape != (n,):
             raise ValueError(f"Expected action of shape ({n},), got {a.shape}")
+        self._quiet = _norm(a) <= self._quiet_action_norm  # NaN fails the test
+        if self._quiet:
+            return a, a * self._ddq_max
         if not _all_finite(a):
             j = int(np.flatnonzero(~np.isfinite(a))[0])
             raise ValueError(f"Expected a finite action, got {a[j]} for {self._joint_label(j)}")
@@ -782,9 +799,13 @@ class ReachEnv(MujocoEnv):
         obs = self._get_obs()
         dist = float(_distance(self.data.site_xpos[self._ee_site], self._target))
         r_dist, r_succ = (float(x) for x in self._goal_terms(dist))
-        with np.errstate(over="ignore"):
+        if self._quiet:
             u = acc / self._ddq_max
             r_ctrl = -self.effort_weight * float(u @ u)
+        else:
+            with np.errstate(over="ignore"):
+                u = acc / self._ddq_max
+                r_ctrl = -self.effort_weight * float(u @ u)
         success = dist < self.success_threshold
         self._ever_success = self._ever_success or success
         info.update(
@@ -802,12 +823,12 @@ class ReachEnv(MujocoEnv):
 
     def _step_kinematic(self, acc: NDArray[np.float64]) -> dict[str, Any]:
         d = self.data
-        q = d.qpos[self._qadr]
-        dq = d.qvel[self._dadr]
+        q = d.qpos[self._qi]
+        dq = d.qvel[self._vi]
         q1, dq1, lo, hi, vmax = self._buf
         _kernel.zoh_loop(q, dq, acc, self._dt, q1, dq1, lo, hi, vmax)
-        d.qpos[self._qadr] = q1
-        d.qvel[self._dadr] = dq1
+        d.qpos[self._qi] = q1
+        d.qvel[self._vi] = dq1
         d.time += self._dt
         mujoco.mj_kinematics(self.model, d)
         unstable = not _all_finite(q1, dq1)
@@ -1094,13 +1115,25 @@ def _observation_space(mode: str, n: int) -> spaces.Space:
     )
 
 
-def _all_finite(*arrays: NDArray[np.float64]) -> bool:
-    """True when every value of the arrays is finite (a per-step check, kept cheap).
+def _norm(x: NDArray[np.float64]) -> float:
+    """Euclidean norm of a 1-D array, quickly and without floating-point warnings.
 
-    A finite sum means every term is finite; only a sum that is not (a NaN, an infinity,
-    or an overflow of finite values) takes the exact element-wise test.
+    ``math.hypot`` of the values: inf if one is infinite, NaN if one is NaN (and none
+    infinite), else finite; inf also for finite values whose norm exceeds DBL_MAX.
     """
-    if math.isfinite(sum(float(x.sum()) for x in arrays)):
+    try:
+        return math.hypot(*x.tolist())
+    except OverflowError:
+        return math.inf
+
+
+def _all_finite(*arrays: NDArray[np.float64]) -> bool:
+    """True when every value of the 1-D arrays is finite (a per-step check, kept cheap).
+
+    A finite norm means every value is finite; only a norm that is not (a NaN, an
+    infinity, or finite values too large) takes the exact element-wise test.
+    """
+    if all(math.isfinite(_norm(x)) for x in arrays):
         return True
     return all(bool(np.isfinite(x).all()) for x in arrays)
 
