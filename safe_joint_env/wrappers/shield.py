@@ -246,16 +246,16 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         applied_action, r = self._project(action)
         extra = None if self._lean else self._full_info(applied_action, r)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
-        corr = r[2]
+        _, _, corr, intervened, viable, invalid = r
         k = self.intervention_penalty
         penalty = k * corr * corr if k else 0.0
         if extra is None:
             info["shield_action_applied"] = applied_action
-            info["shield_intervened"] = r[3]
+            info["shield_intervened"] = intervened
             info["shield_correction"] = corr
-            info["shield_viable"] = r[4]
-            info["shield_recovery"] = not (r[4] or self._naive)
-            info["shield_invalid_action"] = r[5]
+            info["shield_viable"] = viable
+            info["shield_recovery"] = not (viable or self._naive)
+            info["shield_invalid_action"] = invalid
         else:
             info.update(extra)
         info["shield_penalty"] = penalty
