@@ -386,8 +386,14 @@ class ReachEnv(MujocoEnv):
         # _check_action's fast path: an action whose norm is at most this is finite, and
         # neither acc = action * ddq_max nor the effort term can overflow. Kinematic
         # acceleration mode only (torque mode checks action_limit): -1 turns it off.
+        # A subclass with its own action map keeps it: no shortcut past action_to_acc_at.
+        cls = type(self)
+        self._direct_map = action_mode == "acceleration" and (
+            cls.action_to_acc_at is ReachEnv.action_to_acc_at
+            and cls.action_to_acc is ReachEnv.action_to_acc
+        )
         quiet = min(1e150, 1e300 / float(self._ddq_max.max()))
-        fast = action_mode == "acceleration" and self.dynamics != "torque"
+        fast = self._direct_map and self.dynamics != "torque"
         self._quiet_action_norm = quiet if fast else -1.0
         self._quiet = False  # whether the last action took the fast path
         # Initial states must be viable for any admissible disturbance of the shield.
@@ -740,7 +746,7 @@ class ReachEnv(MujocoEnv):
         A per-env shield passes this and :meth:`acc_to_action` as its custom maps; both
         are evaluated at the state of the step about to be taken.
         """
-        if self.action_mode == "acceleration":  # the state is not read
+        if self._direct_map:  # acceleration mode: the state is not read
             return np.asarray(action, dtype=np.float64) * self._ddq_max
         return self.action_to_acc_at(action, self.data.qpos[self._qi], self.data.qvel[self._vi])
 

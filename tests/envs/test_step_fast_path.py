@@ -52,3 +52,21 @@ def test_bad_actions_still_raise_without_warnings(env_id, bad) -> None:
 def test_the_fast_path_is_off_where_the_map_or_the_checks_differ() -> None:
     assert gym.make(IDS[1], action_mode="joint_velocity").unwrapped._quiet_action_norm < 0
     assert gym.make(IDS[1], dynamics="torque").unwrapped._quiet_action_norm < 0
+
+
+def test_a_subclass_map_is_not_bypassed() -> None:
+    """A subclass that overrides action_to_acc_at gets its map used, fast path or not."""
+    from safe_joint_env.envs import ReachEnv
+
+    base = gym.make(IDS[1]).unwrapped
+
+    class Shifted(type(base)):
+        def action_to_acc_at(self, action, q, dq):
+            return super().action_to_acc_at(action, q, dq) + 1.0
+
+    assert issubclass(Shifted, ReachEnv)
+    env = Shifted()
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(3))
+    np.testing.assert_array_equal(info["acc_command"], np.ones(3))
+    np.testing.assert_array_equal(env.action_to_acc(np.zeros(3)), np.ones(3))
