@@ -13,6 +13,7 @@ device: cpu
 train_on_applied: false
 env_kwargs:
   terminate_on_success: true
+  action_mode: joint_velocity
 gym_packages: []
 adapters_file: null
 adapter: null

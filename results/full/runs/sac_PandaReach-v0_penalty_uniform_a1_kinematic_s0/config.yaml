@@ -1,0 +1,34 @@
+algo: sac
+env_id: SafeJoint/PandaReach-v0
+shield: penalty
+disturbance: uniform
+alpha: 1.0
+dynamics: kinematic
+seed: 0
+timesteps: null
+n_envs: 1
+hyperparams: {}
+eval_episodes: 50
+device: cpu
+train_on_applied: false
+env_kwargs:
+  terminate_on_success: true
+  action_mode: joint_velocity
+gym_packages: []
+adapters_file: null
+adapter: null
+n_timesteps: 20000
+policy: MlpPolicy
+algo_kwargs:
+  learning_starts: 1000
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.98
+  tau: 0.02
+  learning_rate: 0.001
+  train_freq: 1
+  gradient_steps: 1
+  policy_kwargs:
+    net_arch:
+    - 256
+    - 256
