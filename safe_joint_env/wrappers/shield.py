@@ -203,7 +203,6 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             *env_action_maps(env, action_to_acc, acc_to_action), "JointLimitShield",
         )  # fmt: skip
         self._custom_map = self._map.custom
-        self._lean_linear = self._lean and not self._custom_map  # step()'s shortest path
         self._work = make_work(
             self.bounds, self._map.center, self._map.half, projection == "scale",
             on_invalid_action == "brake",
@@ -244,24 +243,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         """Project ``action`` into the safe box and step the env with the result."""
         if self._needs_reset:
             raise gym.error.ResetNeeded("Cannot call JointLimitShield.step before reset()")
-        if self._lean_linear:  # _project's work, inlined for the training path
-            a = action
-            if not (
-                type(a) is np.ndarray
-                and a.dtype is _F64
-                and a.shape == self._shape
-                and a.flags.c_contiguous
-            ):
-                a = self._as_action(action)
-            q, dq = self._read_state()
-            r = row_step(q, dq, a, self._work)
-            if r[0] or r[1]:
-                self._raise_bad(q, dq, a, a, r[0])
-            applied_action = self._act_view.copy()
-            extra = None
-        else:
-            applied_action, r = self._project(action)
-            extra = None if self._lean else self._full_info(applied_action, r)
+        applied_action, r = self._project(action)
+        extra = None if self._lean else self._full_info(applied_action, r)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
         _, _, corr, intervened, viable, invalid = r
         k = self.intervention_penalty
@@ -338,15 +321,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
 
         The tuple is ``(bad_states, bad_actions, correction, intervened, viable, invalid)``.
         """
-        # read only: the caller's array stays untouched
-        a = action
-        if not (
-            type(a) is np.ndarray
-            and a.dtype is _F64
-            and a.shape == self._shape
-            and a.flags.c_contiguous
-        ):  # the fast path above is the usual agent action: float64 (n,), contiguous
-            a = self._as_action(action)
+        a = self._as_action(action)  # read only: the caller's array stays untouched
         q, dq = self._read_state()
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
@@ -359,6 +334,14 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
 
     def _as_action(self, action: ArrayLike) -> NDArray[np.float64]:
         """``action`` as a C-contiguous float64 array of shape (n,), or TypeError/ValueError."""
+        a = action
+        if (
+            type(a) is np.ndarray
+            and a.dtype is _F64
+            and a.shape == self._shape
+            and a.flags.c_contiguous
+        ):  # the usual agent action, taken as is
+            return a
         a = np.ascontiguousarray(check_real(action, "JointLimitShield"), dtype=np.float64)
         if a.shape != self._shape:
             raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")
