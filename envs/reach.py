@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -395,7 +396,6 @@ class ReachEnv(MujocoEnv):
         quiet = min(1e150, 1e300 / float(self._ddq_max.max()))
         fast = self._direct_map and self.dynamics != "torque"
         self._quiet_action_norm = quiet if fast else -1.0
-        self._quiet = False  # whether the last action took the fast path
         # Initial states must be viable for any admissible disturbance of the shield.
         self._w_reset = np.maximum(max_disturbance(self.joint_limits, self.dt), 0.0)
         self._dt = float(self.dt)  # the control period, s (MujocoEnv's dt is a property)
@@ -754,15 +754,20 @@ class ReachEnv(MujocoEnv):
         """:meth:`acc_to_action_at` at the current state (a shield's ``acc_to_action``)."""
         return self.acc_to_action_at(acc, self.data.qpos[self._qi], self.data.qvel[self._vi])
 
-    def _check_action(self, action: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(action, acc)`` as float64 (n,), or a ValueError naming the joint and value."""
+    def _check_action(
+        self, action: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
+        """``(action, acc, quiet)``, or a ValueError naming the joint and value.
+
+        ``action`` and ``acc`` as float64 (n,); ``quiet``: the fast path took the action
+        (no overflow is then possible in the step's effort term).
+        """
         a = np.asarray(action, dtype=np.float64)
         n = self.n_joints
         if a.shape != (n,):
             raise ValueError(f"Expected action of shape ({n},), got {a.shape}")
-        self._quiet = _norm(a) <= self._quiet_action_norm  # NaN fails the test
-        if self._quiet:
-            return a, a * self._ddq_max
+        if _norm(a) <= self._quiet_action_norm:  # NaN fails the test
+            return a, a * self._ddq_max, True
         if not _all_finite(a):
             j = int(np.flatnonzero(~np.isfinite(a))[0])
             raise ValueError(f"Expected a finite action, got {a[j]} for {self._joint_label(j)}")
@@ -780,13 +785,13 @@ class ReachEnv(MujocoEnv):
                     f"Expected |action| <= action_limit={self.action_limit:g} (x ddq_max) in "
                     f"torque mode, got {acc[j] / self._ddq_max[j]} for {self._joint_label(j)}"
                 )
-        return a, acc
+        return a, acc, False
 
     def step(self, action: ArrayLike) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Apply the commanded acceleration for one control period (no clipping)."""
         if self._unstable:
             raise ResetNeeded("The simulation became unstable: call reset() before step()")
-        a, acc = self._check_action(action)
+        a, acc, quiet = self._check_action(action)
         if self.dynamics == "torque":
             info = self._step_torque(acc)
         elif self.endstops:
@@ -805,13 +810,10 @@ class ReachEnv(MujocoEnv):
         obs = self._get_obs()
         dist = float(_distance(self.data.site_xpos[self._ee_site], self._target))
         r_dist, r_succ = (float(x) for x in self._goal_terms(dist))
-        if self._quiet:
+        # np.errstate costs more than the rest of this; a quiet action cannot overflow here
+        with contextlib.nullcontext() if quiet else np.errstate(over="ignore"):
             u = acc / self._ddq_max
             r_ctrl = -self.effort_weight * float(u @ u)
-        else:
-            with np.errstate(over="ignore"):
-                u = acc / self._ddq_max
-                r_ctrl = -self.effort_weight * float(u @ u)
         success = dist < self.success_threshold
         self._ever_success = self._ever_success or success
         info.update(

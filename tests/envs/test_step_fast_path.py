@@ -27,8 +27,8 @@ def test_fast_and_checked_paths_agree_bitwise(env_id, scale) -> None:
     rng = np.random.default_rng(0)
     for _ in range(30):
         a = rng.uniform(-1, 1, fast.action_space.shape) * scale
+        assert fast._check_action(a)[2] and not slow._check_action(a)[2]
         r1, r2 = fast.step(a), slow.step(a)
-        assert fast._quiet and not slow._quiet
         np.testing.assert_array_equal(r1[0], r2[0])
         assert r1[1] == r2[1] and r1[2:4] == r2[2:4]
         assert r1[4].keys() == r2[4].keys()
