@@ -106,14 +106,20 @@ def vector(reps: int, n_envs: int = 64) -> dict[str, np.ndarray]:
     return {k: v / n_envs for k, v in interleaved(fns, reps, inner=20).items()}
 
 
-def train_steps_per_second(shield: str, steps: int, seed: int) -> float:
+def training_venv(shield: str):  # type: ignore[no-untyped-def]
+    """The training pipeline's env stack: a DummyVecEnv of 4 ``make_env_fn`` envs."""
     from safe_joint_env.train.run import make_env_fn
-    from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    venv = DummyVecEnv(
+    return DummyVecEnv(
         [make_env_fn(TRAIN_ENV, shield, "uniform", 1.0, "kinematic") for _ in range(4)]
     )
+
+
+def train_steps_per_second(shield: str, steps: int, seed: int) -> float:
+    from stable_baselines3 import PPO
+
+    venv = training_venv(shield)
     venv.seed(seed)
     model = PPO(
         "MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=10, seed=seed, device="cpu",
@@ -133,16 +139,11 @@ def stack_us(reps: int, steps: int = 500) -> dict[str, np.ndarray]:
     actions (SB3's action dtype), without the agent: the part of a training step that the
     shield changes.
     """
-    from safe_joint_env.train.run import make_env_fn
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
     rng = np.random.default_rng(0)
     acts = rng.uniform(-1, 1, (steps, 4, 3)).astype(np.float32)
     fns = {}
     for k in ("none", "robust"):
-        venv = DummyVecEnv(
-            [make_env_fn(TRAIN_ENV, k, "uniform", 1.0, "kinematic") for _ in range(4)]
-        )
+        venv = training_venv(k)
         venv.seed(0)
         venv.reset()
         i = [0]
