@@ -71,16 +71,14 @@ class StepInfo(dict):  # type: ignore[type-arg]
     """
 
     def __deepcopy__(self, memo: dict[int, Any]) -> StepInfo:
-        out = StepInfo()
+        out = StepInfo(self)  # one presized copy; then replace what is mutable
         for k, v in self.items():
             t = type(v)
             if t in _IMMUTABLE_EXACT:
-                out[k] = v
-            elif t is np.ndarray and not v.dtype.hasobject:
+                continue
+            if t is np.ndarray and not v.dtype.hasobject:
                 out[k] = v.copy()
-            elif isinstance(v, _IMMUTABLE):
-                out[k] = v
-            else:
+            elif not isinstance(v, _IMMUTABLE):
                 out[k] = copy.deepcopy(v, memo)
         return out
 

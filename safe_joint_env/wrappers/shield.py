@@ -30,6 +30,7 @@ from safe_joint_env.wrappers._common import (
 __all__ = ["INFO_MODES", "LEAN_KEYS", "InfoMode", "JointLimitShield", "Projection"]
 
 _F64 = np.dtype(np.float64)
+_F32 = np.dtype(np.float32)
 Projection = Literal["clip", "scale"]
 PROJECTIONS: tuple[str, ...] = ("clip", "scale")
 INVALID_ACTION_MODES: tuple[str, ...] = ("raise", "brake")
@@ -246,18 +247,19 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         applied_action, r = self._project(action)
         extra = None if self._lean else self._full_info(applied_action, r)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
-        _, _, corr, intervened, viable, invalid = r
-        k = self.intervention_penalty
-        penalty = k * corr * corr if k else 0.0
+        corr = r[2]
         if extra is None:
+            viable = r[4]
             info["shield_action_applied"] = applied_action
-            info["shield_intervened"] = intervened
+            info["shield_intervened"] = r[3]
             info["shield_correction"] = corr
             info["shield_viable"] = viable
             info["shield_recovery"] = not (viable or self._naive)
-            info["shield_invalid_action"] = invalid
+            info["shield_invalid_action"] = r[5]
         else:
             info.update(extra)
+        k = self.intervention_penalty
+        penalty = k * corr * corr if k else 0.0
         info["shield_penalty"] = penalty
         info["reward_task"] = reward
         if (self._check_command or self._custom_map) and "acc_command" in info:
@@ -267,7 +269,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             info["disturbance_over_budget"] = disturbance_over_budget(info, self._budget)
         elif has_w:
             info["disturbance_over_budget"] = False
-        return obs, float(reward) - penalty, terminated, truncated, info
+        return obs, (float(reward) - penalty) if k else float(reward), terminated, truncated, info
 
     def _check_executed(self, info: dict[str, Any]) -> None:
         """The env must execute the acceleration the shield applied (plus a reported disturbance).
@@ -321,7 +323,14 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
 
         The tuple is ``(bad_states, bad_actions, correction, intervened, viable, invalid)``.
         """
-        a = self._as_action(action)  # read only: the caller's array stays untouched
+        a = action  # read only: the caller's array stays untouched
+        if not (
+            type(a) is np.ndarray
+            and a.dtype is _F64
+            and a.shape == self._shape
+            and a.flags.c_contiguous
+        ):  # the usual agent action (float64, (n,)) is taken as is
+            a = self._as_action(a)
         q, dq = self._read_state()
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
@@ -334,14 +343,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
 
     def _as_action(self, action: ArrayLike) -> NDArray[np.float64]:
         """``action`` as a C-contiguous float64 array of shape (n,), or TypeError/ValueError."""
-        a = action
-        if (
-            type(a) is np.ndarray
-            and a.dtype is _F64
-            and a.shape == self._shape
-            and a.flags.c_contiguous
-        ):  # the usual agent action, taken as is
-            return a
+        if type(action) is np.ndarray and action.dtype is _F32 and action.shape == self._shape:
+            return action.astype(np.float64)  # SB3's action dtype: exact, a new array
         a = np.ascontiguousarray(check_real(action, "JointLimitShield"), dtype=np.float64)
         if a.shape != self._shape:
             raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")

@@ -131,3 +131,28 @@ def test_a_copied_shield_reads_its_own_kernel_output(copier) -> None:
         _, _, _, _, i1 = sh.step(a)
         _, _, _, _, i2 = twin.step(a)
         np.testing.assert_array_equal(i1["shield_action_applied"], i2["shield_action_applied"])
+
+
+@pytest.mark.parametrize("info", ["full", "lean"])
+def test_float32_actions_take_the_float64_result(info) -> None:
+    """SB3's float32 actions (a quick path) give exactly what their float64 values give."""
+    make = lambda: JointLimitShield(gym.make("SafeJoint/PlanarReach-v0"), w_max=0.5, info=info)  # noqa: E731
+    s32, s64 = make(), make()
+    s32.reset(seed=1)
+    s64.reset(seed=1)
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        a = rng.uniform(-1.5, 1.5, 3).astype(np.float32)
+        kept = a.copy()
+        o32, r32, *_, i32 = s32.step(a)
+        o64, r64, *_, i64 = s64.step(a.astype(np.float64))
+        np.testing.assert_array_equal(a, kept)  # the agent's array is untouched
+        assert i32["shield_action_applied"].dtype == np.float64
+        np.testing.assert_array_equal(i32["shield_action_applied"], i64["shield_action_applied"])
+        np.testing.assert_array_equal(o32, o64)
+        assert r32 == r64
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="Expected a finite action"):
+            s32.step(np.array([0.0, bad, 0.0], np.float32))
+    with pytest.raises(ValueError, match=r"Expected action of shape \(3,\)"):
+        s32.step(np.zeros(2, np.float32))
