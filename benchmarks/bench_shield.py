@@ -17,7 +17,7 @@
 All times are CPU time of the benchmark process (``time.process_time``; one process,
 one torch thread), so other load on a shared machine does not enter the ratios.
 
-Usage: ``python -m benchmarks.bench_shield [--reps 61] [--train-steps 16384 --repeats 7]``.
+Usage: ``python -m benchmarks.bench_shield [--reps 101] [--train-steps 16384 --repeats 7]``.
 """
 
 from __future__ import annotations
@@ -160,7 +160,7 @@ def stack_us(reps: int, steps: int = 500) -> dict[str, np.ndarray]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--reps", type=int, default=61, help="interleaved rounds of the step timing")
+    ap.add_argument("--reps", type=int, default=101, help="interleaved rounds of the step timing")
     ap.add_argument("--train-steps", type=int, default=16384, help="PPO steps per run (0: skip)")
     ap.add_argument("--repeats", type=int, default=7, help="interleaved PPO runs per setting")
     args = ap.parse_args()

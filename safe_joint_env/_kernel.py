@@ -208,7 +208,9 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
     ``action`` (m, n) is in the agent's units, mapped affinely to accelerations by
     ``acc = (action - center) * ddq_max / half``. With ``scale`` False the command is
     clipped into [lower, upper]; with ``scale`` True, ``u = clip(acc / ddq_max, -1, 1)``
-    is mapped onto the box: ``lower + (u + 1) / 2 (upper - lower)``. The correction is
+    is mapped onto the box: ``lower + (u + 1) / 2 (upper - lower)`` (when the box is the
+    whole ``[-ddq_max, ddq_max]`` that map is the identity, applied as such: no rounding
+    makes an unchanged command count as an intervention). The correction is
     ``||applied / ddq_max - u||`` (finite for any finite action). A row with a
     non-finite action gets the box's strongest deceleration (``lower`` when moving
     up, ``upper`` when moving down) when ``brake_invalid``; otherwise it is counted.
@@ -255,9 +257,11 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
             else:
                 proposed = (action[i, j] - center[j]) * ddq / half[j]
                 u = min(max(proposed / ddq, -1.0), 1.0)  # the proposal within the action box
-                if scale:
+                if scale and (lo > -ddq or hi < ddq):
                     applied = lo + 0.5 * (u + 1.0) * (hi - lo)
                     applied = min(max(applied, lo), hi)  # rounding must not leave the box
+                elif scale:  # the whole range: the scale map is the identity, exactly
+                    applied = min(max(proposed, -ddq), ddq)
                 else:
                     applied = min(max(proposed, lo), hi)
                 # Correction from the proposal clipped to +-ddq_max: finite for any action.

@@ -22,6 +22,7 @@ from safe_joint_env.train.config import (
     MAX_SEED,
     PRESETS,
     SHIELD_HELP,
+    SHIELD_PROJECTIONS,
     SHIELDS,
     ConfigError,
     RunConfig,
@@ -352,7 +353,15 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     algo_kwargs = run_cfg.get("algo_kwargs") or {}
     adapter = _evaluation_adapter(model_path, env_id, same_env and args.adapters_file is None,
                                   args.adapters_file, env_kwargs, packages)  # fmt: skip
-    env_opts = {"env_kwargs": env_kwargs, "gym_packages": packages, "adapter": adapter}
+    # the run's shield projection (the YAML's shield_projection; clip before it existed)
+    projection = run_cfg.get("shield_projection", "clip")
+    if projection not in SHIELD_PROJECTIONS:
+        raise ConfigError(
+            f"Expected shield_projection in {model_path.parent / 'config.yaml'} to be one of "
+            f"{list(SHIELD_PROJECTIONS)}, got {projection!r}"
+        )
+    env_opts = {"env_kwargs": env_kwargs, "gym_packages": packages, "adapter": adapter,
+                "projection": projection}  # fmt: skip
     try:
         env = make_env_fn(env_id, **setting, **env_opts)()
     except (TypeError, ValueError) as exc:
@@ -371,6 +380,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         "env_id": env_id,
         **setting,
         "env_kwargs": env_kwargs,
+        "shield_projection": projection,
         "seed": args.seed,
         "command": command,
         "eval": metrics,

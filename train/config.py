@@ -12,6 +12,8 @@ from typing import Any
 
 import yaml
 
+from safe_joint_env.wrappers.shield import PROJECTIONS
+
 __all__ = [
     "ALGOS",
     "CONFIG_DIR",
@@ -49,18 +51,22 @@ SHIELD_HELP: dict[str, str] = {
 SHIELDS: tuple[str, ...] = tuple(SHIELD_HELP)
 DISTURBANCES = ("none", "uniform", "constant", "adversarial")
 DYNAMICS = ("kinematic", "torque")
-_NOT_HYPERPARAMS = ("n_envs", "n_timesteps", "policy", "env_kwargs")
+_NOT_HYPERPARAMS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "shield_projection")
+#: ``shield_projection`` values: ``JointLimitShield(projection=...)`` of the naive, nominal
+#: and robust shields.
+SHIELD_PROJECTIONS = PROJECTIONS
 #: ``replay_buffer_class`` names a YAML file may give (SB3's classes).
 REPLAY_BUFFERS = ("ReplayBuffer", "DictReplayBuffer", "HerReplayBuffer")
 #: ``compare --preset``: the run matrices (``timesteps`` None: each env's YAML value).
 PRESETS: dict[str, dict[str, Any]] = {
-    # The README's main job: PPO on PlanarReach, every shield, one seed, the YAML's steps.
+    # The README's main job: PPO on PlanarReach, every shield, one seed, 300k steps (the
+    # YAML has 400k: the demo stays within about 5 minutes on 2 cores).
     "quick": {
         "algos": ["ppo"],
         "envs": ["SafeJoint/PlanarReach-v0"],
         "shields": list(SHIELDS),
         "seeds": [0],
-        "timesteps": None,
+        "timesteps": 300_000,
         "eval_episodes": 50,
     },
     # The headline study: PPO and SAC, PlanarReach and PandaReach, 3 seeds (YAML timesteps).
@@ -481,6 +487,12 @@ class RunConfig:
             )
         env_kwargs = {**file_env_kwargs, **self.env_kwargs}  # --env-kwargs override the file
         _check_reserved(env_kwargs, "the hyperparameters' env_kwargs", reserved=ENV_RESERVED)
+        projection = hp.get("shield_projection", "clip")
+        if projection not in SHIELD_PROJECTIONS:
+            raise ConfigError(
+                f"Expected shield_projection to be one of {list(SHIELD_PROJECTIONS)}, "
+                f"got {projection!r}"
+            )
         algo_kwargs = {k: v for k, v in hp.items() if k not in _NOT_HYPERPARAMS}
         check_algo_kwargs(self.algo, algo_kwargs)
         if algo_kwargs.get("replay_buffer_class") == "HerReplayBuffer" and self.shield in (
@@ -496,6 +508,7 @@ class RunConfig:
             **dataclasses.asdict(self),
             "hyperparams": dict(self.hyperparams),
             "env_kwargs": env_kwargs,
+            "shield_projection": projection,
             "gym_packages": list(self.gym_packages),
             "adapter": load_adapter(self.env_id, self.adapters_file),
             "n_timesteps": n_timesteps,

@@ -17,7 +17,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import yaml
-from safe_joint_env.train.config import ConfigError, RunConfig, check_env_id
+from safe_joint_env.train.config import SHIELD_PROJECTIONS, ConfigError, RunConfig, check_env_id
 from safe_joint_env.train.model_io import save_model
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -167,6 +167,7 @@ def make_env_fn(
     env_kwargs: Mapping[str, Any] | None = None,
     gym_packages: Sequence[str] = (),
     adapter: Mapping[str, Any] | None = None,
+    projection: str = "clip",
 ) -> Callable[[], gym.Env]:
     """A picklable env factory: disturbance inside the shield, monitors outside.
 
@@ -182,8 +183,14 @@ def make_env_fn(
     robust shield's ``w_max = w_model + w`` never exceeds what it can guarantee;
     ``nominal`` is the viability shield with ``w_max = 0``, ``naive`` Eq. (2); every shield
     sees the same disturbance. ``gym_packages`` are imported first (in a worker process
-    too), for ids registered by the user's modules.
+    too), for ids registered by the user's modules. ``projection`` is the naive, nominal
+    and robust shields' ``JointLimitShield(projection=...)`` (the YAML's
+    ``shield_projection``): ``"clip"`` or ``"scale"``.
     """
+    if projection not in SHIELD_PROJECTIONS:
+        raise ConfigError(
+            f"Expected projection to be one of {list(SHIELD_PROJECTIONS)}, got {projection!r}"
+        )
     kwargs = dict(env_kwargs or {})
     adapter = None if adapter is None else dict(adapter)
     packages = tuple(gym_packages)
@@ -238,12 +245,13 @@ def make_env_fn(
             ) from exc
         w = alpha * np.maximum(max_disturbance(limits, dt) - w_model, 0.0)
         env = AccelerationDisturbance(env, w, disturbance)
+        lean = {"info": "lean", "projection": projection}
         if shield == "robust":
-            env = JointLimitShield(env, w_max=w_model + w, info="lean")
+            env = JointLimitShield(env, w_max=w_model + w, **lean)
         elif shield == "nominal":
-            env = JointLimitShield(env, w_max=0.0, info="lean")
+            env = JointLimitShield(env, w_max=0.0, **lean)
         elif shield == "naive":
-            env = JointLimitShield(env, method="naive", info="lean")
+            env = JointLimitShield(env, method="naive", **lean)
         elif shield not in ("none", *BASELINES):
             raise ConfigError(f"make_env_fn has no construction for the shield {shield!r}")
         env = JointLimitMonitor(env)
@@ -511,17 +519,19 @@ def build_model(config: RunConfig, resolved: Mapping[str, Any], venv: Any) -> An
 def run_env_fn(
     config: RunConfig,
     adapter: Mapping[str, Any] | None,
-    env_kwargs: Mapping[str, Any],
+    resolved: Mapping[str, Any],
     **kwargs: Any,
 ) -> Callable[[], gym.Env]:
     """:func:`make_env_fn` for a run's configuration.
 
-    ``env_kwargs`` are the resolved ones (the YAML file's, updated by ``--env-kwargs``);
-    ``kwargs``: ``monitor_dir``, ``rank``.
+    ``resolved`` is :meth:`RunConfig.resolved`: its ``env_kwargs`` (the YAML file's,
+    updated by ``--env-kwargs``) and ``shield_projection``; ``kwargs``: ``monitor_dir``,
+    ``rank``.
     """
     return make_env_fn(
         config.env_id, config.shield, config.disturbance, config.alpha, config.dynamics,
-        env_kwargs=env_kwargs, gym_packages=config.gym_packages, adapter=adapter, **kwargs,
+        env_kwargs=resolved["env_kwargs"], gym_packages=config.gym_packages, adapter=adapter,
+        projection=resolved["shield_projection"], **kwargs,
     )  # fmt: skip
 
 
@@ -551,7 +561,7 @@ def preflight(config: RunConfig, hyperparams_file: str | None = None) -> None:
     if adapter is not None:
         adapter = {**adapter, "w_max": 0.0}
     venv = make_vec_env_checked(
-        [run_env_fn(config, adapter, resolved["env_kwargs"]) for _ in range(resolved["n_envs"])],
+        [run_env_fn(config, adapter, resolved) for _ in range(resolved["n_envs"])],
         config.env_id,
     )
     try:
@@ -581,6 +591,7 @@ def evaluate_model(
     env_kwargs: Mapping[str, Any] | None = None,
     gym_packages: Sequence[str] = (),
     adapter: Mapping[str, Any] | None = None,
+    projection: str = "clip",
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``model`` under a shield/disturbance setting.
 
@@ -594,7 +605,7 @@ def evaluate_model(
         env steps/s.
     """
     env = make_env_fn(env_id, shield, disturbance, alpha, dynamics, env_kwargs=env_kwargs,
-                      gym_packages=gym_packages, adapter=adapter)()  # fmt: skip
+                      gym_packages=gym_packages, adapter=adapter, projection=projection)()  # fmt: skip
     rets, succ, succ_any, viol = [], [], [], {k: [] for k in VIOLATION_KINDS}
     per_step = dict.fromkeys(OPTIONAL_RATES, 0.0)
     any_v, steps, cost, interventions, correction = [], 0, 0.0, 0, 0.0
@@ -687,9 +698,7 @@ def train_run(
         if adapter is not None:
             write_json_atomic(run_dir / ADAPTER_FILE, adapter)
         fns = [
-            run_env_fn(
-                config, adapter, resolved["env_kwargs"], monitor_dir=str(monitor_dir), rank=i
-            )
+            run_env_fn(config, adapter, resolved, monitor_dir=str(monitor_dir), rank=i)
             for i in range(resolved["n_envs"])
         ]
         venv = make_vec_env_checked(fns, config.env_id)
@@ -731,6 +740,7 @@ def train_run(
                 alpha=config.alpha, dynamics=config.dynamics, episodes=config.eval_episodes,
                 seed=eval_seed(config.seed), env_kwargs=resolved["env_kwargs"],
                 gym_packages=config.gym_packages, adapter=adapter,
+                projection=resolved["shield_projection"],
             )  # fmt: skip
         if adapter is not None:
             metrics["adapter"] = adapter

@@ -102,6 +102,20 @@ def test_scale_projection_maps_the_action_box_onto_the_safe_box():
     assert info["shield_acc_applied"][0] == pytest.approx(mid)
 
 
+def test_scale_projection_on_the_whole_range_leaves_commands_unchanged():
+    """At rest mid-range the box is [-ddq_max, ddq_max]: scale is the identity, exactly."""
+    env = JointLimitShield(gym.make("SafeJoint/PlanarReach-v0"), projection="scale")
+    rng = np.random.default_rng(0)
+    ddq = env.joint_limits.ddq_max
+    for _ in range(200):
+        env.reset(seed=0, options={"q0": [0.0, 0.0, 0.0], "dq0": [0.0, 0.0, 0.0]})
+        a = rng.uniform(-1.5, 1.5, 3)
+        _, info = env.shield(a)
+        assert (info["shield_lower"] == -ddq).all() and (info["shield_upper"] == ddq).all()
+        np.testing.assert_array_equal(info["shield_acc_applied"], np.clip(a * ddq, -ddq, ddq))
+        assert info["shield_intervened"] == bool((np.abs(a) > 1.0).any())
+
+
 def test_intervention_penalty_reported_separately():
     env = JointLimitShield(gym.make("SafeJoint/SingleJoint-v0"), intervention_penalty=2.0)
     env.reset(seed=0, options={"q0": [1.9], "dq0": [1.0]})

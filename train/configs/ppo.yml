@@ -39,9 +39,14 @@ SafeJoint/SingleJoint-v0:
   <<: *reach
   n_timesteps: 50000
 
+# PlanarReach: the shields scale the action range onto the safe box (shield_projection;
+# docs/shield.md). Robust shield, seeds 0-2 while tuning, 400k steps: success 0.90 / 0.96
+# / 0.90 with scale, 0.92 / 0.84 / 0.80 with clip (0.92 / 0.80 / 0.68 at 200k, results/full
+# at df4bf5e).
 SafeJoint/PlanarReach-v0:
   <<: *reach
-  n_timesteps: 200000
+  n_timesteps: 400000
+  shield_projection: scale
 
 # PandaReach: the action is a joint-velocity target (action_mode joint_velocity, tracked
 # by acc = ddq_max (action - dq / dq_max) before the shield; docs/tasks.md). Robust

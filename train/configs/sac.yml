@@ -5,8 +5,8 @@
 # (robust shield, uniform disturbance, seed 0, 50 evaluation episodes): PlanarReach 20k
 # steps 0.84 success; without the termination 0.70 at the final step / 0.90 at any step,
 # with HER on the goal observation (observation: goal, MultiInputPolicy,
-# replay_buffer_class: HerReplayBuffer, n_sampled_goal 4, future) 0.70 / 0.90 at 20k.
-# About 110-150 steps/s on one core of this machine.
+# replay_buffer_class: HerReplayBuffer, n_sampled_goal 4, future) 0.70 / 0.90 at 20k
+# (with 1 env and batches of 256, about 110-150 steps/s on one core of this machine).
 default:
   policy: MlpPolicy
   n_envs: 1
@@ -25,14 +25,23 @@ SafeJoint/SingleJoint-v0:
   n_timesteps: 10000
   env_kwargs: {terminate_on_success: true}
 
+# 4 envs and a 128 x 128 network with batches of 128: one gradient step per 4 env steps,
+# each cheaper, so 3-5x the env steps in about the same time. Robust shield, seed 0, while
+# tuning: PlanarReach 60k steps 0.96 success in 119 s (0.84 with 1 env, batches of 256
+# and 20k steps in about 160 s); PandaReach 100k steps 0.78 in 241 s (0.50 at 20k steps with 1 env
+# and 256 x 256; 0.70 at 40k with 1 env and 128 x 128).
+small: &small
+  n_envs: 4
+  batch_size: 128
+  policy_kwargs: {net_arch: [128, 128]}
+
 SafeJoint/PlanarReach-v0:
-  n_timesteps: 20000
+  <<: *small
+  n_timesteps: 60000
   env_kwargs: {terminate_on_success: true}
 
-# PandaReach with joint-velocity targets (as in ppo.yml): robust shield, seed 0, 20k
-# steps, 0.50 success against 0.16 ± 0.07 with joint accelerations (results/full at
-# df4bf5e, 3 seeds).
+# PandaReach with joint-velocity targets (as in ppo.yml).
 SafeJoint/PandaReach-v0:
-  n_timesteps: 20000
-  policy_kwargs: {net_arch: [256, 256]}
+  <<: *small
+  n_timesteps: 100000
   env_kwargs: {terminate_on_success: true, action_mode: joint_velocity}
