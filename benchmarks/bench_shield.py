@@ -12,7 +12,8 @@
    against the same stack without the shield, interleaved; ratio of median env steps
    per CPU-second (target robust / none >= 0.97); and the same ratio from its parts: the
    env stack's extra CPU time per step with the shield (timed alone, interleaved) over
-   PPO's time per step without it. ``--train-steps 0`` skips it.
+   PPO's time per step without it; and the ratio from the same runs split into the env
+   stack's CPU time (timed inside each run) and the rest. ``--train-steps 0`` skips it.
 
 All times are CPU time of the benchmark process (``time.process_time``; one process,
 one torch thread), so other load on a shared machine does not enter the ratios.
@@ -116,20 +117,36 @@ def training_venv(shield: str):  # type: ignore[no-untyped-def]
     )
 
 
-def train_steps_per_second(shield: str, steps: int, seed: int) -> float:
+def train_steps_per_second(shield: str, steps: int, seed: int) -> tuple[float, float, float]:
+    """One PPO run: env steps per CPU-second, and CPU us per env step in and out of the env stack.
+
+    The env stack's share is timed inside the run (``step_wait`` of the ``DummyVecEnv``,
+    which steps and resets the 4 envs), so it includes what training does to the caches.
+    """
     from stable_baselines3 import PPO
 
     venv = training_venv(shield)
     venv.seed(seed)
+    env_ns = [0]
+    step_wait = venv.step_wait
+
+    def timed_step_wait():  # type: ignore[no-untyped-def]
+        t = time.process_time_ns()
+        out = step_wait()
+        env_ns[0] += time.process_time_ns() - t
+        return out
+
+    venv.step_wait = timed_step_wait  # type: ignore[method-assign]
     model = PPO(
         "MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=10, seed=seed, device="cpu",
         verbose=0,
     )  # fmt: skip
-    t0 = time.process_time()
+    t0 = time.process_time_ns()
     model.learn(steps)
-    cpu = time.process_time() - t0
+    cpu = time.process_time_ns() - t0
     venv.close()
-    return model.num_timesteps / cpu
+    n = model.num_timesteps
+    return n / cpu * 1e9, env_ns[0] / n / 1e3, (cpu - env_ns[0]) / n / 1e3
 
 
 def stack_us(reps: int, steps: int = 500) -> dict[str, np.ndarray]:
@@ -192,9 +209,14 @@ def main() -> None:
         torch.set_num_threads(1)
         settings = ("none", "robust")
         res: dict[str, list[float]] = {k: [] for k in settings}
+        env_us: dict[str, list[float]] = {k: [] for k in settings}
+        rest_us: list[float] = []
         for r in range(args.repeats):
             for k in settings[r % 2 :] + settings[: r % 2]:
-                res[k].append(train_steps_per_second(k, args.train_steps, seed=r))
+                sps, e_us, o_us = train_steps_per_second(k, args.train_steps, seed=r)
+                res[k].append(sps)
+                env_us[k].append(e_us)
+                rest_us.append(o_us)
         tm = {k: float(np.median(v)) for k, v in res.items()}
         print()
         print(f"# Training throughput with the shield (PPO, {TRAIN_ENV}, 4 envs, "
@@ -207,6 +229,21 @@ def main() -> None:
             print(f"| {k} | {tm[k]:.0f} | {runs} | {tm[k] / tm['none']:.3f} |")
         print()
         print(f"ratio robust / none: {tm['robust'] / tm['none']:.3f} (target >= 0.97)")
+
+        # The same runs split in two: the env stack (timed inside each run) and the rest
+        # (PPO's rollouts and updates, the same work in both settings: one median over all
+        # runs). The ratio from the medians of the parts is steadier than that of the totals.
+        em = {k: float(np.median(v)) for k, v in env_us.items()}
+        om = float(np.median(rest_us))
+        print()
+        print("| inside the PPO runs, CPU us per env step | none | robust | extra |")
+        print("|---|---|---|---|")
+        print(f"| env stack (DummyVecEnv.step_wait) | {em['none']:.1f} | {em['robust']:.1f} | "
+              f"{em['robust'] - em['none']:.2f} |")  # fmt: skip
+        print(f"| the rest (PPO), median of all {len(rest_us)} runs | {om:.1f} | {om:.1f} | |")
+        print()
+        print(f"ratio robust / none from the parts: "
+              f"{(om + em['none']) / (om + em['robust']):.3f}")  # fmt: skip
 
         # The same ratio from its parts: the agent's compute per env step is the same with
         # and without the shield (same network and batches), so the ratio is fixed by the
