@@ -12,6 +12,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env import _kernel
+from safe_joint_env.bounds import _as_float_array, _check_dt
+from safe_joint_env.errors import StateError
 
 __all__ = ["StepExtremes", "integrate", "step_extremes", "zoh_step"]
 
@@ -31,15 +33,25 @@ class StepExtremes(NamedTuple):
 
 
 def _zoh(q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float) -> tuple[NDArray, ...]:
-    q, dq, acc = np.broadcast_arrays(
-        np.asarray(q, dtype=np.float64),
-        np.asarray(dq, dtype=np.float64),
-        np.asarray(acc, dtype=np.float64),
-    )
+    """The step's kernel call on validated input (real, finite, broadcastable; dt > 0)."""
+    dt = _check_dt(dt)
+    names = ("q", "dq", "acc")
+    arrs = [_as_float_array(x, name) for x, name in zip((q, dq, acc), names, strict=True)]
+    try:
+        q, dq, acc = np.broadcast_arrays(*arrs)
+    except ValueError:
+        shapes = ", ".join(f"{n} {a.shape}" for n, a in zip(names, arrs, strict=True))
+        raise StateError(f"Expected q, dq and acc to broadcast together, got {shapes}") from None
+    for name, a in zip(names, (q, dq, acc), strict=True):
+        bad = np.argwhere(~np.isfinite(a))
+        if bad.size or (a.ndim == 0 and not np.isfinite(a)):
+            idx = tuple(int(i) for i in bad[0]) if a.ndim else ()
+            where = f"[{', '.join(map(str, idx))}]" if idx else ""
+            raise StateError(f"Expected finite {name}, got {name}{where}={a[idx]}")
     shape = q.shape
     flat = [np.ascontiguousarray(a).reshape(-1) for a in (q, dq, acc)]
     outs = [np.empty(flat[0].shape) for _ in range(5)]
-    _kernel.zoh_loop(*flat, float(dt), *outs)
+    _kernel.zoh_loop(*flat, dt, *outs)
     return tuple(o.reshape(shape) for o in outs)
 
 
@@ -56,6 +68,12 @@ def integrate(
 
     Returns:
         ``(q_next, dq_next)``: ``q + dt dq + dt^2/2 acc`` and ``dq + dt acc``.
+
+    Raises:
+        TypeError: non-real input (complex, object, strings, bool), or ``dt`` not a number.
+        StateError: (a ``ValueError``) non-finite ``q``, ``dq`` or ``acc``, shapes that do
+            not broadcast, or ``dt`` not finite and > 0. :func:`step_extremes` and
+            :func:`zoh_step` check the same.
 
     Example:
         >>> q1, dq1 = integrate([0.0], [1.0], [2.0], 0.5)

@@ -1,8 +1,10 @@
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from safe_joint_env.kinematics import integrate, step_extremes
+from safe_joint_env.errors import StateError
+from safe_joint_env.kinematics import integrate, step_extremes, zoh_step
 
 finite = st.floats(-10.0, 10.0)
 
@@ -30,3 +32,28 @@ def test_overshoot_inside_the_step_is_seen():
     # Ends below the start but peaks above it: a discrete-time check would miss it.
     ext = step_extremes([0.0], [2.0], [-40.0], 0.1)
     assert ext.q_max[0] == 2.0**2 / 80.0
+
+
+@pytest.mark.parametrize("fn", [integrate, step_extremes, zoh_step])
+@pytest.mark.parametrize(
+    ("args", "exc", "match"),
+    [
+        (([0.0], [1.0], [np.nan], 0.5), StateError, r"Expected finite acc, got acc\[0\]=nan"),
+        (([[0.0, 1.0]], [[1.0, np.inf]], 0.0, 0.1), StateError, r"finite dq, got dq\[0, 1\]=inf"),
+        ((np.inf, 0.0, 0.0, 0.1), StateError, r"Expected finite q, got q=inf"),
+        (
+            ([0.0, 1.0], [1.0, 2.0, 3.0], [2.0], 0.1),
+            StateError,
+            r"broadcast together, got q \(2,\), dq \(3,\)",
+        ),
+        (([0.0], [1.0], [2.0], -1.0), ValueError, r"dt to be finite and > 0 \(s\), got dt=-1.0"),
+        (([0.0], [1.0], [2.0], float("nan")), ValueError, r"dt to be finite and > 0"),
+        (([0.0], [1.0], [2.0], "0.1"), TypeError, r"Expected dt to be a float \(s\), got str"),
+        (([1j], [1.0], [2.0], 0.1), TypeError, r"Expected q to be real numbers"),
+        (([0.0], [None], [2.0], 0.1), TypeError, r"Expected dq to be real numbers"),
+        (([0.0], [1.0], ["a"], 0.1), TypeError, r"Expected acc to be real numbers"),
+    ],
+)
+def test_bad_input_is_refused_with_the_argument_named(fn, args, exc, match):
+    with pytest.raises(exc, match=match):
+        fn(*args)
