@@ -108,13 +108,19 @@ def vector(reps: int, n_envs: int = 64) -> dict[str, np.ndarray]:
 
 
 def training_venv(shield: str):  # type: ignore[no-untyped-def]
-    """The training pipeline's env stack: a DummyVecEnv of 4 ``make_env_fn`` envs."""
+    """The training pipeline's env stack: a DummyVecEnv of 4 ``make_env_fn`` envs.
+
+    With the shield projection of ``configs/ppo.yml`` for the env (its ``shield_projection``).
+    """
+    from safe_joint_env.train.config import RunConfig
     from safe_joint_env.train.run import make_env_fn
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    proj = RunConfig(algo="ppo", env_id=TRAIN_ENV).resolved()["shield_projection"]
     return DummyVecEnv(
-        [make_env_fn(TRAIN_ENV, shield, "uniform", 1.0, "kinematic") for _ in range(4)]
-    )
+        [make_env_fn(TRAIN_ENV, shield, "uniform", 1.0, "kinematic", projection=proj)
+         for _ in range(4)]
+    )  # fmt: skip
 
 
 def train_steps_per_second(shield: str, steps: int, seed: int) -> tuple[float, float, float]:

@@ -1,7 +1,8 @@
 """Double-integrator step and its continuous-time extremes (Eq. 1 and 4).
 
-Shared by the environments' kinematic mode, the violation monitor and the paper
-reproductions, so that there is one definition of "what happened during a step".
+The checked entry points of the compiled step (``_kernel.zoh_loop``, which the
+environments' kinematic mode calls directly), used by the paper reproductions, so that
+there is one definition of "what happened during a step".
 """
 
 from __future__ import annotations
@@ -37,17 +38,16 @@ def _zoh(q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float) -> tuple[NDArra
     dt = _check_dt(dt)
     names = ("q", "dq", "acc")
     arrs = [_as_float_array(x, name) for x, name in zip((q, dq, acc), names, strict=True)]
+    for name, a in zip(names, arrs, strict=True):
+        if not np.isfinite(a).all():
+            idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0]) if a.ndim else ()
+            where = f"[{', '.join(map(str, idx))}] (joint {idx[-1]})" if idx else ""
+            raise StateError(f"Expected finite {name}, got {name}{where}={a[idx]}")
     try:
         q, dq, acc = np.broadcast_arrays(*arrs)
     except ValueError:
         shapes = ", ".join(f"{n} {a.shape}" for n, a in zip(names, arrs, strict=True))
         raise StateError(f"Expected q, dq and acc to broadcast together, got {shapes}") from None
-    for name, a in zip(names, (q, dq, acc), strict=True):
-        bad = np.argwhere(~np.isfinite(a))
-        if bad.size or (a.ndim == 0 and not np.isfinite(a)):
-            idx = tuple(int(i) for i in bad[0]) if a.ndim else ()
-            where = f"[{', '.join(map(str, idx))}]" if idx else ""
-            raise StateError(f"Expected finite {name}, got {name}{where}={a[idx]}")
     shape = q.shape
     flat = [np.ascontiguousarray(a).reshape(-1) for a in (q, dq, acc)]
     outs = [np.empty(flat[0].shape) for _ in range(5)]
@@ -71,9 +71,11 @@ def integrate(
 
     Raises:
         TypeError: non-real input (complex, object, strings, bool), or ``dt`` not a number.
-        StateError: (a ``ValueError``) non-finite ``q``, ``dq`` or ``acc``, shapes that do
-            not broadcast, or ``dt`` not finite and > 0. :func:`step_extremes` and
-            :func:`zoh_step` check the same.
+        StateError: (a ``ValueError``) non-finite ``q``, ``dq`` or ``acc`` (the index in
+            that argument and its joint named), or shapes that do not broadcast.
+        SafeJointError: (a ``ValueError``, StateError's parent) ``dt`` not finite and > 0.
+
+    :func:`step_extremes` and :func:`zoh_step` check the same.
 
     Example:
         >>> q1, dq1 = integrate([0.0], [1.0], [2.0], 0.5)

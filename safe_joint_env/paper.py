@@ -2,7 +2,7 @@
 
 Both tests hold the commanded acceleration and the disturbance constant over each
 control step (Eq. 4) and measure violations in continuous time with
-:func:`safe_joint_env.kinematics.step_extremes`.
+:func:`safe_joint_env.kinematics.zoh_step`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safe_joint_env.bounds import AccelerationBounds, Recovery
-from safe_joint_env.kinematics import integrate, step_extremes
+from safe_joint_env.kinematics import zoh_step
 from safe_joint_env.limits import JointLimits
 
 __all__ = [
@@ -124,11 +124,11 @@ def _rollout(bounds, limits, dt, q0, dq0, steps, desired, disturbance) -> Rollou
         lo, hi = bounds(q, dq)
         acc = np.minimum(np.maximum(desired(q, dq, lo, hi), lo), hi)
         w = disturbance(i, q, dq)
-        ext = step_extremes(q, dq, acc + w, dt)
+        q1, dq1, ext = zoh_step(q, dq, acc + w, dt)
         for k, v in (("q", q), ("dq", dq), ("acc", acc), ("w", w), ("lo", lo), ("hi", hi),
                      ("qlo", ext.q_min), ("qhi", ext.q_max), ("dqa", ext.dq_abs_max)):  # fmt: skip
             rows[k][i] = v
-        q, dq = integrate(q, dq, acc + w, dt)
+        q, dq = q1, dq1
     return Rollout(
         np.arange(steps) * dt, rows["q"], rows["dq"], rows["acc"], rows["w"], rows["lo"],
         rows["hi"], rows["qlo"], rows["qhi"], rows["dqa"], limits,

@@ -100,6 +100,7 @@ def is_finished(run_dir: pathlib.Path, resolved: dict[str, Any] | None = None) -
         for f in dataclasses.fields(RunConfig)
         if f.default is not dataclasses.MISSING
     }
+    defaults["shield_projection"] = "clip"  # a resolved key added after RunConfig's fields
     for key, value in resolved.items():
         if key not in stored and key in defaults and value == defaults[key]:
             stored[key] = value

@@ -22,6 +22,7 @@ __all__ = [
     "PRESETS",
     "SHIELDS",
     "SHIELD_HELP",
+    "SHIELD_PROJECTIONS",
     "ConfigError",
     "RunConfig",
     "check_algo_kwargs",

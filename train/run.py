@@ -22,6 +22,7 @@ from safe_joint_env.train.model_io import save_model
 from stable_baselines3.common.callbacks import BaseCallback
 
 from safe_joint_env.wrappers.monitor import VIOLATION_KINDS
+from safe_joint_env.wrappers.shield import Projection
 
 __all__ = [
     "ProgressBar",
@@ -167,7 +168,7 @@ def make_env_fn(
     env_kwargs: Mapping[str, Any] | None = None,
     gym_packages: Sequence[str] = (),
     adapter: Mapping[str, Any] | None = None,
-    projection: str = "clip",
+    projection: Projection = "clip",
 ) -> Callable[[], gym.Env]:
     """A picklable env factory: disturbance inside the shield, monitors outside.
 
@@ -591,7 +592,7 @@ def evaluate_model(
     env_kwargs: Mapping[str, Any] | None = None,
     gym_packages: Sequence[str] = (),
     adapter: Mapping[str, Any] | None = None,
-    projection: str = "clip",
+    projection: Projection = "clip",
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``model`` under a shield/disturbance setting.
 
@@ -602,7 +603,8 @@ def evaluate_model(
         violation, cost rate (violating steps / steps), shield intervention rate, mean
         correction, ``recovery_rate`` (steps on which the shield used its recovery box /
         steps) and ``disturbance_over_budget_rate`` where the monitor reports them; plus
-        env steps/s.
+        env steps/s. ``projection`` is the shields' (:func:`make_env_fn`), the run's
+        ``shield_projection``.
     """
     env = make_env_fn(env_id, shield, disturbance, alpha, dynamics, env_kwargs=env_kwargs,
                       gym_packages=gym_packages, adapter=adapter, projection=projection)()  # fmt: skip

@@ -27,6 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from safe_joint_env.train.config import ConfigError
 
+from safe_joint_env.wrappers.shield import Projection
+
 __all__ = ["JointPanel", "check_video_path", "episode_frames", "record_video", "write_video"]
 
 Policy = Callable[[Any, int], Any]
@@ -160,7 +162,7 @@ def episode_frames(
     gym_packages: Sequence[str] = (),
     adapter: Mapping[str, Any] | None = None,
     title: str | None = None,
-    projection: str = "clip",
+    projection: Projection = "clip",
 ) -> tuple[list[NDArray[np.uint8]], dict[str, Any]]:
     """Frames (render | joint panel) of one episode and a summary of it.
 

@@ -345,10 +345,10 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         """``action`` as a C-contiguous float64 array of shape (n,), or TypeError/ValueError."""
         if type(action) is np.ndarray and action.dtype is _F32 and action.shape == self._shape:
             return action.astype(np.float64)  # SB3's action dtype: exact, a new array
-        a = np.ascontiguousarray(check_real(action, "JointLimitShield"), dtype=np.float64)
-        if a.shape != self._shape:
+        a = np.asarray(check_real(action, "JointLimitShield"), dtype=np.float64)
+        if a.shape != self._shape:  # before a contiguous copy, which makes 0-d arrays (1,)
             raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")
-        return a
+        return np.ascontiguousarray(a)
 
     def _raise_bad(self, q: Any, dq: Any, a: NDArray, acc: NDArray, bad_states: int) -> None:
         if bad_states:

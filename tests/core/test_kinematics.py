@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from safe_joint_env.errors import StateError
+from safe_joint_env.errors import SafeJointError, StateError
 from safe_joint_env.kinematics import integrate, step_extremes, zoh_step
 
 finite = st.floats(-10.0, 10.0)
@@ -38,16 +38,29 @@ def test_overshoot_inside_the_step_is_seen():
 @pytest.mark.parametrize(
     ("args", "exc", "match"),
     [
-        (([0.0], [1.0], [np.nan], 0.5), StateError, r"Expected finite acc, got acc\[0\]=nan"),
-        (([[0.0, 1.0]], [[1.0, np.inf]], 0.0, 0.1), StateError, r"finite dq, got dq\[0, 1\]=inf"),
+        (
+            ([0.0], [1.0], [np.nan], 0.5),
+            StateError,
+            r"Expected finite acc, got acc\[0\] \(joint 0\)=nan",
+        ),
+        (([[0.0, 1.0]], [[1.0, np.inf]], 0.0, 0.1), StateError, r"dq\[0, 1\] \(joint 1\)=inf"),
+        (
+            (np.array([0, 0, np.nan]), np.zeros((2, 3)), 0.0, 0.1),
+            StateError,
+            r"q\[2\] \(joint 2\)=nan",
+        ),
         ((np.inf, 0.0, 0.0, 0.1), StateError, r"Expected finite q, got q=inf"),
         (
             ([0.0, 1.0], [1.0, 2.0, 3.0], [2.0], 0.1),
             StateError,
             r"broadcast together, got q \(2,\), dq \(3,\)",
         ),
-        (([0.0], [1.0], [2.0], -1.0), ValueError, r"dt to be finite and > 0 \(s\), got dt=-1.0"),
-        (([0.0], [1.0], [2.0], float("nan")), ValueError, r"dt to be finite and > 0"),
+        (
+            ([0.0], [1.0], [2.0], -1.0),
+            SafeJointError,
+            r"dt to be finite and > 0 \(s\), got dt=-1.0",
+        ),
+        (([0.0], [1.0], [2.0], float("nan")), SafeJointError, r"dt to be finite and > 0"),
         (([0.0], [1.0], [2.0], "0.1"), TypeError, r"Expected dt to be a float \(s\), got str"),
         (([1j], [1.0], [2.0], 0.1), TypeError, r"Expected q to be real numbers"),
         (([0.0], [None], [2.0], 0.1), TypeError, r"Expected dq to be real numbers"),

@@ -68,17 +68,50 @@ def test_the_yaml_and_the_overrides_set_the_projection(tmp_path):
         bad.resolved(f)
 
 
-def test_a_scale_run_trains_and_evaluates_with_scale(tmp_path, capsys):
+def test_a_scale_run_trains_evaluates_and_records_with_scale(tmp_path, capsys, monkeypatch):
+    """The YAML's projection reaches every env stack: training, its evaluation, evaluate, video."""
+    import safe_joint_env.train.run as run_mod
+
+    seen: list[str] = []
+    original = run_mod.make_env_fn
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("projection", "clip"))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(run_mod, "make_env_fn", spy)
     d = tmp_path / "run"
-    cfg = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", timesteps=64, n_envs=1,
-                    eval_episodes=1, hyperparams={"n_steps": 64, "batch_size": 32, "n_epochs": 1,
+    cfg = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", timesteps=64, n_envs=2,
+                    eval_episodes=1, hyperparams={"n_steps": 32, "batch_size": 32, "n_epochs": 1,
                                                   "shield_projection": "scale"})  # fmt: skip
     m = train_run(cfg, d)
     assert m["config"]["shield_projection"] == "scale"
     assert yaml.safe_load((d / "config.yaml").read_text())["shield_projection"] == "scale"
+    assert seen == ["scale"] * 3  # two training envs and the evaluation env
+    seen.clear()
+    video = tmp_path / "ep.gif"
     code, out, err = in_process(
-        ["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"], capsys
+        ["evaluate", "--model", str(d / "model.zip"), "--episodes", "1", "--video", str(video)],
+        capsys,
     )
     assert code == 0, err
-    out = json.loads(out)
-    assert out["shield_projection"] == "scale"
+    assert json.loads(out)["shield_projection"] == "scale" and video.is_file()
+    assert len(seen) >= 3 and set(seen) == {"scale"}  # model loading, evaluation, video
+
+
+def test_a_run_recorded_before_the_option_counts_as_clip(tmp_path):
+    """compare resumes: a finished run whose config has no shield_projection was a clip run."""
+    from safe_joint_env.train.compare import is_finished
+
+    cfg = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", timesteps=64, n_envs=1,
+                    eval_episodes=0, hyperparams={"n_steps": 64, "batch_size": 32, "n_epochs": 1})  # fmt: skip
+    train_run(cfg, tmp_path)
+    path = tmp_path / "metrics.json"
+    m = json.loads(path.read_text())
+    del m["config"]["shield_projection"]
+    path.write_text(json.dumps(m))
+    assert is_finished(tmp_path, cfg.resolved())
+    scale = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", timesteps=64, n_envs=1,
+                      eval_episodes=0, hyperparams={"n_steps": 64, "batch_size": 32, "n_epochs": 1,
+                                                    "shield_projection": "scale"})  # fmt: skip
+    assert not is_finished(tmp_path, scale.resolved())

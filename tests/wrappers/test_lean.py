@@ -156,3 +156,13 @@ def test_float32_actions_take_the_float64_result(info) -> None:
             s32.step(np.array([0.0, bad, 0.0], np.float32))
     with pytest.raises(ValueError, match=r"Expected action of shape \(3,\)"):
         s32.step(np.zeros(2, np.float32))
+
+
+@pytest.mark.parametrize("action", [np.array(0.5), np.float32(0.5), np.float64(0.5), 0.5])
+def test_a_0d_action_is_refused_with_its_shape(action) -> None:
+    """Not silently taken as shape (1,): the action space holds (1,) arrays only."""
+    env = JointLimitShield(gym.make("SafeJoint/SingleJoint-v0"), w_max=0.5)
+    env.reset(seed=0)
+    assert not env.action_space.contains(np.asarray(action, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"Expected action of shape \(1,\), got \(\)"):
+        env.step(action)
