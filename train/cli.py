@@ -180,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--env", default=None, help="Gymnasium id (default: the run's env)")
     _env_args(e, " (default: the run's)")
     _setting_args(e, defaults=False)
+    e.add_argument("--projection", choices=SHIELD_PROJECTIONS, default=None,
+                   help="the shields' projection (default: the run's shield_projection)")  # fmt: skip
     e.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
     e.add_argument(
         "--seed", type=int, default=None,
@@ -353,8 +355,8 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     algo_kwargs = run_cfg.get("algo_kwargs") or {}
     adapter = _evaluation_adapter(model_path, env_id, same_env and args.adapters_file is None,
                                   args.adapters_file, env_kwargs, packages)  # fmt: skip
-    # the run's shield projection (the YAML's shield_projection; clip before it existed)
-    projection = run_cfg.get("shield_projection", "clip")
+    # --projection, else the run's (the YAML's shield_projection; clip before it existed)
+    projection = args.projection or run_cfg.get("shield_projection", "clip")
     if projection not in SHIELD_PROJECTIONS:
         raise ConfigError(
             f"Expected shield_projection in {model_path.parent / 'config.yaml'} to be one of "

@@ -115,3 +115,17 @@ def test_a_run_recorded_before_the_option_counts_as_clip(tmp_path):
                       eval_episodes=0, hyperparams={"n_steps": 64, "batch_size": 32, "n_epochs": 1,
                                                     "shield_projection": "scale"})  # fmt: skip
     assert not is_finished(tmp_path, scale.resolved())
+
+
+def test_evaluate_can_override_the_runs_projection(tiny_run, capsys):
+    model = str(tiny_run / "model.zip")
+    code, out, err = in_process(["evaluate", "--model", model, "--episodes", "1"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["shield_projection"] == "clip"  # the run's
+    code, out, err = in_process(
+        ["evaluate", "--model", model, "--episodes", "1", "--projection", "scale"], capsys
+    )
+    assert code == 0, err
+    assert json.loads(out)["shield_projection"] == "scale"
+    code, _, err = in_process(["evaluate", "--model", model, "--projection", "tanh"], capsys)
+    assert code == 2 and "invalid choice: 'tanh'" in err
