@@ -15,8 +15,9 @@ env_kwargs:
   terminate_on_success: true
 gym_packages: []
 adapters_file: null
+shield_projection: scale
 adapter: null
-n_timesteps: 200000
+n_timesteps: 400000
 policy: MlpPolicy
 algo_kwargs:
   n_steps: 128

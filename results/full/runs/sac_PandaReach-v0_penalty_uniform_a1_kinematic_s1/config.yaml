@@ -6,7 +6,7 @@ alpha: 1.0
 dynamics: kinematic
 seed: 1
 timesteps: null
-n_envs: 1
+n_envs: 4
 hyperparams: {}
 eval_episodes: 50
 device: cpu
@@ -16,13 +16,14 @@ env_kwargs:
   action_mode: joint_velocity
 gym_packages: []
 adapters_file: null
+shield_projection: clip
 adapter: null
-n_timesteps: 20000
+n_timesteps: 100000
 policy: MlpPolicy
 algo_kwargs:
   learning_starts: 1000
   buffer_size: 300000
-  batch_size: 256
+  batch_size: 128
   gamma: 0.98
   tau: 0.02
   learning_rate: 0.001
@@ -30,5 +31,5 @@ algo_kwargs:
   gradient_steps: 1
   policy_kwargs:
     net_arch:
-    - 256
-    - 256
+    - 128
+    - 128

@@ -6,7 +6,7 @@ alpha: 1.0
 dynamics: kinematic
 seed: 0
 timesteps: null
-n_envs: 1
+n_envs: 4
 hyperparams: {}
 eval_episodes: 50
 device: cpu
@@ -15,13 +15,14 @@ env_kwargs:
   terminate_on_success: true
 gym_packages: []
 adapters_file: null
+shield_projection: clip
 adapter: null
-n_timesteps: 20000
+n_timesteps: 60000
 policy: MlpPolicy
 algo_kwargs:
   learning_starts: 1000
   buffer_size: 300000
-  batch_size: 256
+  batch_size: 128
   gamma: 0.98
   tau: 0.02
   learning_rate: 0.001
