@@ -56,6 +56,7 @@ def discounted_returns(rewards: np.ndarray, gamma: float, tail: float) -> np.nda
 
 
 def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
+    from safe_joint_env.train.config import DEFAULT_SHIELD_PROJECTION
     from safe_joint_env.train.model_io import load_model
     from safe_joint_env.train.run import eval_seed, make_env_fn
 
@@ -64,7 +65,7 @@ def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
         raise SystemExit(f"{run}: not a SAC run (algo {cfg['algo']!r})")
     env = make_env_fn(cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"],
                       cfg["dynamics"], env_kwargs=cfg.get("env_kwargs"),
-                      projection=cfg.get("shield_projection", "clip"))()  # fmt: skip
+                      projection=cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION))()  # fmt: skip
     model = load_model(run / "model.zip", "sac", env, env_id=cfg["env_id"],
                        policy=cfg["policy"], train_on_applied=cfg["train_on_applied"],
                        policy_kwargs=cfg["algo_kwargs"].get("policy_kwargs"))  # fmt: skip

@@ -260,9 +260,7 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
                 if scale and (lo > -ddq or hi < ddq):
                     applied = lo + 0.5 * (u + 1.0) * (hi - lo)
                     applied = min(max(applied, lo), hi)  # rounding must not leave the box
-                elif scale:  # the whole range: the scale map is the identity, exactly
-                    applied = min(max(proposed, -ddq), ddq)
-                else:
+                else:  # clip; also scale on the whole range, where that map is the identity
                     applied = min(max(proposed, lo), hi)
                 # Correction from the proposal clipped to +-ddq_max: finite for any action.
                 diff = applied / ddq - u

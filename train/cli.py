@@ -16,6 +16,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from safe_joint_env.train.config import (
     ALGOS,
+    DEFAULT_SHIELD_PROJECTION,
     DISTURBANCES,
     DYNAMICS,
     ENV_RESERVED,
@@ -356,7 +357,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     adapter = _evaluation_adapter(model_path, env_id, same_env and args.adapters_file is None,
                                   args.adapters_file, env_kwargs, packages)  # fmt: skip
     # --projection, else the run's (the YAML's shield_projection; clip before it existed)
-    projection = args.projection or run_cfg.get("shield_projection", "clip")
+    projection = args.projection or run_cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION)
     if projection not in SHIELD_PROJECTIONS:
         raise ConfigError(
             f"Expected shield_projection in {model_path.parent / 'config.yaml'} to be one of "

@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
-from safe_joint_env.train.config import PRESETS, SHIELDS, RunConfig
+from safe_joint_env.train.config import DEFAULT_SHIELD_PROJECTION, PRESETS, SHIELDS, RunConfig
 from safe_joint_env.train.run import (
     ERROR_FILE,
     METRICS_FILE,
@@ -100,7 +100,8 @@ def is_finished(run_dir: pathlib.Path, resolved: dict[str, Any] | None = None) -
         for f in dataclasses.fields(RunConfig)
         if f.default is not dataclasses.MISSING
     }
-    defaults["shield_projection"] = "clip"  # a resolved key added after RunConfig's fields
+    # a resolved key added after RunConfig's fields
+    defaults["shield_projection"] = DEFAULT_SHIELD_PROJECTION
     for key, value in resolved.items():
         if key not in stored and key in defaults and value == defaults[key]:
             stored[key] = value

@@ -17,6 +17,7 @@ from safe_joint_env.wrappers.shield import PROJECTIONS
 __all__ = [
     "ALGOS",
     "CONFIG_DIR",
+    "DEFAULT_SHIELD_PROJECTION",
     "DISTURBANCES",
     "DYNAMICS",
     "PRESETS",
@@ -56,6 +57,8 @@ _NOT_HYPERPARAMS = ("n_envs", "n_timesteps", "policy", "env_kwargs", "shield_pro
 #: ``shield_projection`` values: ``JointLimitShield(projection=...)`` of the naive, nominal
 #: and robust shields.
 SHIELD_PROJECTIONS = PROJECTIONS
+#: ``shield_projection`` when a file or a recorded run gives none.
+DEFAULT_SHIELD_PROJECTION = "clip"
 #: ``replay_buffer_class`` names a YAML file may give (SB3's classes).
 REPLAY_BUFFERS = ("ReplayBuffer", "DictReplayBuffer", "HerReplayBuffer")
 #: ``compare --preset``: the run matrices (``timesteps`` None: each env's YAML value).
@@ -488,7 +491,7 @@ class RunConfig:
             )
         env_kwargs = {**file_env_kwargs, **self.env_kwargs}  # --env-kwargs override the file
         _check_reserved(env_kwargs, "the hyperparameters' env_kwargs", reserved=ENV_RESERVED)
-        projection = hp.get("shield_projection", "clip")
+        projection = hp.get("shield_projection", DEFAULT_SHIELD_PROJECTION)
         if projection not in SHIELD_PROJECTIONS:
             raise ConfigError(
                 f"Expected shield_projection to be one of {list(SHIELD_PROJECTIONS)}, "

@@ -269,7 +269,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             info["disturbance_over_budget"] = disturbance_over_budget(info, self._budget)
         elif has_w:
             info["disturbance_over_budget"] = False
-        return obs, (float(reward) - penalty) if k else float(reward), terminated, truncated, info
+        return obs, float(reward) - penalty, terminated, truncated, info
 
     def _check_executed(self, info: dict[str, Any]) -> None:
         """The env must execute the acceleration the shield applied (plus a reported disturbance).
