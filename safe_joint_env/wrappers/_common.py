@@ -666,8 +666,10 @@ def work_layout(n: int) -> dict[str, int]:
 def _row_step(q, dq, a, work):  # type: ignore[no-untyped-def]
     """``_kernel.shield_loop`` for one state (n,) with everything else in ``work``.
 
-    Returns ``(bad_states, bad_actions, correction, intervened, viable, invalid)``; the
-    kernel's ``out`` rows (8, n) are written to ``work`` (see :func:`work_layout`).
+    Returns ``(bad, correction, intervened, viable, recovery, invalid)``: ``bad`` counts
+    the non-finite states and actions (nonzero: the caller raises), ``recovery`` is
+    ``not (viable or naive)``; the kernel's ``out`` rows (8, n) are written to ``work``
+    (see :func:`work_layout`). One flat tuple that the caller reads without more work.
     """
     n = q.shape[0]
     k = (_P + 2) * n
@@ -679,7 +681,8 @@ def _row_step(q, dq, a, work):  # type: ignore[no-untyped-def]
         q.reshape((1, n)), dq.reshape((1, n)), a.reshape((1, n)), p[:_P], c[0], c[1] != 0.0,
         p[_P], p[_P + 1], c[2] != 0.0, c[3] != 0.0, out, flags,
     )  # fmt: skip
-    return bs, ba, c[4], c[5] != 0.0, c[6] != 0.0, c[7] != 0.0
+    viable = c[6] != 0.0
+    return bs + ba, c[4], c[5] != 0.0, viable, not (viable or c[1] != 0.0), c[7] != 0.0
 
 
 if _kernel.COMPILED:

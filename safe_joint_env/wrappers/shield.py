@@ -198,7 +198,6 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         self.on_invalid_action = on_invalid_action
         self.info_mode: InfoMode = info
         self._lean = info == "lean"
-        self._naive = method == "naive"
         self._map = ActionMap(
             env.action_space, self.joint_limits, access.acc_scale,
             *env_action_maps(env, action_to_acc, acc_to_action), "JointLimitShield",
@@ -247,22 +246,21 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         applied_action, r = self._project(action)
         extra = None if self._lean else self._full_info(applied_action, r)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
-        corr = r[2]
+        _, corr, intervened, viable, recovery, invalid = r
         if extra is None:
-            viable = r[4]
             info["shield_action_applied"] = applied_action
-            info["shield_intervened"] = r[3]
+            info["shield_intervened"] = intervened
             info["shield_correction"] = corr
             info["shield_viable"] = viable
-            info["shield_recovery"] = not (viable or self._naive)
-            info["shield_invalid_action"] = r[5]
+            info["shield_recovery"] = recovery
+            info["shield_invalid_action"] = invalid
         else:
             info.update(extra)
         k = self.intervention_penalty
         penalty = k * corr * corr if k else 0.0
         info["shield_penalty"] = penalty
         info["reward_task"] = reward
-        if (self._check_command or self._custom_map) and "acc_command" in info:
+        if self._check_command and "acc_command" in info:
             self._check_executed(info)
         has_w = "disturbance_w" in info
         if "acc_error_max" in info or (has_w and not self._w_static_ok):
@@ -282,7 +280,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             ValueError: the env's ``info["acc_command"]`` minus ``info["disturbance_w"]``
                 differs from the applied acceleration by more than ``1e-9 ddq_max``.
         """
-        self._check_command = False
+        self._check_command = self._custom_map  # custom maps: every step; else once per episode
         applied = self._app_view
         executed = np.asarray(info["acc_command"], dtype=np.float64)
         if "disturbance_w" in info:
@@ -321,7 +319,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
     def _project(self, action: ArrayLike) -> tuple[NDArray[np.float64], tuple[Any, ...]]:
         """One compiled kernel call: the applied action and the kernel's result tuple.
 
-        The tuple is ``(bad_states, bad_actions, correction, intervened, viable, invalid)``.
+        The tuple is ``row_step``'s ``(bad, correction, intervened, viable, recovery, invalid)``.
         """
         a = action  # read only: the caller's array stays untouched
         if not (
@@ -335,8 +333,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
         r = row_step(q, dq, acc, self._work)
-        if r[0] or r[1]:
-            self._raise_bad(q, dq, a, acc, r[0])
+        if r[0]:
+            self._raise_bad(q, dq, a, acc)
         if self._custom_map:
             return self._map.to_action_checked(self._app_view.copy()), r
         return self._act_view.copy(), r
@@ -350,9 +348,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")
         return np.ascontiguousarray(a)
 
-    def _raise_bad(self, q: Any, dq: Any, a: NDArray, acc: NDArray, bad_states: int) -> None:
-        if bad_states:
-            self.bounds(q, dq)  # raises the StateError naming the joint and value
+    def _raise_bad(self, q: Any, dq: Any, a: NDArray, acc: NDArray) -> None:
+        self.bounds(q, dq)  # raises the StateError naming the joint and value, if it is the state
         j = int(np.flatnonzero(~np.isfinite(acc))[0])
         what = "" if acc is a else f" (action_to_acc gave {acc[j]})"
         raise ValueError(
@@ -369,10 +366,10 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             "shield_action_applied": applied_action,
             "shield_active_lower": o[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
             "shield_active_upper": o[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
-            "shield_intervened": r[3],
-            "shield_correction": r[2],
-            "shield_viable": r[4],
-            "shield_recovery": not (r[4] or self._naive),
+            "shield_intervened": r[2],
+            "shield_correction": r[1],
+            "shield_viable": r[3],
+            "shield_recovery": r[4],
             "shield_invalid_action": r[5],
         }
 

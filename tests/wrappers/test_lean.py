@@ -113,7 +113,9 @@ def test_the_shield_box_is_the_public_api_box_on_random_states(env_id, projectio
         np.testing.assert_array_equal(o[0], lo[i])
         np.testing.assert_array_equal(o[1], hi[i])
         np.testing.assert_array_equal(o, out[:, i])
-        assert r[2] == flags[0, i] and r[4] == bool(flags[2, i])
+        assert r[0] == 0  # finite state and action
+        assert r[1] == flags[0, i] and r[2] == bool(flags[1, i]) and r[3] == bool(flags[2, i])
+        assert r[4] == (not r[3]) and r[5] == bool(flags[3, i])  # recovery: viability method
 
 
 @pytest.mark.parametrize("copier", [copy.deepcopy, lambda s: pickle.loads(pickle.dumps(s))])

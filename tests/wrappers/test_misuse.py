@@ -309,3 +309,14 @@ def test_the_executed_command_check_accepts_a_disturbance_below_the_shield():
     env.reset(seed=0)
     for _ in range(5):
         env.step(env.action_space.sample())
+
+
+@pytest.mark.parametrize("info_mode", ["full", "lean"])
+@pytest.mark.parametrize("method", ["viability", "naive"])
+def test_recovery_is_reported_only_by_the_viability_method(method, info_mode):
+    # The same non-viable state: the viability shield recovers, the naive clip does not.
+    env = JointLimitShield(gym.make("SafeJoint/SingleJoint-v0"), method=method, info=info_mode)
+    env.reset(seed=0, options={"q0": [1.9], "dq0": [4.0]})
+    info = env.step(np.zeros(1))[4]
+    assert info["shield_viable"] is False
+    assert info["shield_recovery"] is (method == "viability")
