@@ -318,11 +318,17 @@ _VALUE_CHECKS: dict[str, tuple[Any, str]] = {
     "gamma": (lambda v: _number(v) and 0.0 <= v <= 1.0, "a number in [0, 1]"),
     "gae_lambda": (lambda v: _number(v) and 0.0 <= v <= 1.0, "a number in [0, 1]"),
     "tau": (lambda v: _number(v) and 0.0 < v <= 1.0, "a number in (0, 1]"),
-    "learning_rate": (lambda v: _number(v) and v > 0.0, "a number > 0"),
+    "learning_rate": (
+        lambda v: (_number(v) and v > 0.0) or _linear(v),
+        "a number > 0 or 'lin_<number > 0>' (decaying linearly to 0)",
+    ),
     "policy_kwargs": (lambda v: v is None or isinstance(v, Mapping), "a mapping"),
     "max_grad_norm": (lambda v: _number(v) and v > 0.0, "a number > 0"),
     "vf_coef": (lambda v: _number(v) and v >= 0.0, "a number >= 0"),
-    "clip_range": (lambda v: _number(v) and v > 0.0, "a number > 0"),
+    "clip_range": (
+        lambda v: (_number(v) and v > 0.0) or _linear(v),
+        "a number > 0 or 'lin_<number > 0>' (decaying linearly to 0)",
+    ),
     "replay_buffer_class": (lambda v: v in REPLAY_BUFFERS, f"one of {list(REPLAY_BUFFERS)}"),
     "replay_buffer_kwargs": (lambda v: v is None or isinstance(v, Mapping), "a mapping"),
 }
@@ -353,6 +359,47 @@ def _count(value: Any, name: str) -> int:
     if not ok or value <= 0:
         raise ConfigError(f"Expected integer n_timesteps and n_envs > 0, got {name} = {value!r}")
     return int(value)
+
+
+#: Hyperparameters that take RL Zoo's ``lin_<x>`` schedule: ``x`` at the start of
+#: training, decaying linearly to 0 at the end (SB3's ``progress_remaining * x``).
+SCHEDULED = ("learning_rate", "clip_range")
+_LINEAR = re.compile(r"lin_(.+)")
+
+
+def _linear(v: Any) -> bool:
+    return linear_start(v) is not None
+
+
+def linear_start(v: Any) -> float | None:
+    """The start value ``x`` of a ``"lin_<x>"`` schedule (finite, > 0), else None."""
+    m = _LINEAR.fullmatch(v) if isinstance(v, str) else None
+    if m is None:
+        return None
+    try:
+        x = float(m.group(1))
+    except ValueError:
+        return None
+    return x if math.isfinite(x) and x > 0.0 else None
+
+
+def schedules(algo_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``algo_kwargs`` with each ``lin_<x>`` value of :data:`SCHEDULED` made a schedule.
+
+    The schedule is SB3's ``LinearSchedule(x, 0, 1)``: ``x`` at the start, 0 at the end
+    (a picklable object, as SB3 saves it with the model). Other values are kept as they are.
+
+    >>> schedules({"learning_rate": "lin_1e-3", "gamma": 0.98})["learning_rate"](0.25)
+    0.00025
+    """
+    from stable_baselines3.common.utils import LinearSchedule
+
+    out = dict(algo_kwargs)
+    for key in SCHEDULED:
+        x = linear_start(out.get(key))
+        if x is not None:
+            out[key] = LinearSchedule(x, 0.0, 1.0)
+    return out
 
 
 def _number(v: Any) -> bool:

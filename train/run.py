@@ -17,7 +17,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import yaml
-from safe_joint_env.train.config import SHIELD_PROJECTIONS, ConfigError, RunConfig, check_env_id
+from safe_joint_env.train.config import (
+    SHIELD_PROJECTIONS,
+    ConfigError,
+    RunConfig,
+    check_env_id,
+    schedules,
+)
 from safe_joint_env.train.model_io import save_model
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -498,7 +504,7 @@ def build_model(config: RunConfig, resolved: Mapping[str, Any], venv: Any) -> An
     try:
         # A deep copy: SB3 adds keys to policy_kwargs in place, which would change the
         # recorded configuration (and make a finished run look different on resume).
-        kwargs = copy.deepcopy(resolved["algo_kwargs"])
+        kwargs = schedules(copy.deepcopy(resolved["algo_kwargs"]))  # lin_<x> strings
         if isinstance(kwargs.get("replay_buffer_class"), str):  # a name from the YAML file
             from stable_baselines3.common import buffers
             from stable_baselines3.her.her_replay_buffer import HerReplayBuffer

@@ -138,3 +138,48 @@ def test_her_is_refused_with_reward_side_baselines(tmp_path, shield):
     with pytest.raises(ConfigError, match=rf"--shield {shield} subtracts the violation cost"):
         RunConfig(algo="sac", env_id="SafeJoint/PlanarReach-v0", shield=shield).resolved(f)
     RunConfig(algo="sac", env_id="SafeJoint/PlanarReach-v0", shield="robust").resolved(f)
+
+
+@pytest.mark.parametrize("algo, key", [("ppo", "learning_rate"), ("ppo", "clip_range"),
+                                       ("sac", "learning_rate")])  # fmt: skip
+def test_linear_schedules_are_accepted_and_decay_to_zero(algo, key):
+    from safe_joint_env.train.config import check_algo_kwargs, schedules
+
+    check_algo_kwargs(algo, {key: "lin_1e-3"})
+    s = schedules({key: "lin_1e-3", "gamma": 0.98})
+    assert s["gamma"] == 0.98
+    assert [s[key](p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5e-4, 0.0], abs=1e-15)
+
+
+@pytest.mark.parametrize("value", ["lin_0", "lin_-1e-3", "lin_x", "lin_nan", "lin_inf",
+                                   "linear_1e-3", "1e-3", "lin_"])  # fmt: skip
+def test_malformed_linear_schedules_are_refused(value):
+    from safe_joint_env.train.config import check_algo_kwargs
+
+    with pytest.raises(ConfigError, match=r"Expected learning_rate to be a number > 0 or 'lin_"):
+        check_algo_kwargs("ppo", {"learning_rate": value})
+
+
+def test_a_run_with_linear_schedules_trains_saves_and_loads(tmp_path):
+    # The schedule objects are pickled into model.zip by SB3; the safe loader never
+    # unpickles them (it rebuilds a constant schedule: prediction needs none).
+    import gymnasium as gym
+    import numpy as np
+    from safe_joint_env.train.config import RunConfig
+    from safe_joint_env.train.model_io import load_model
+    from safe_joint_env.train.run import train_run
+    from stable_baselines3 import PPO
+
+    hp = {"n_steps": 64, "batch_size": 32, "n_epochs": 1, "learning_rate": "lin_1e-3",
+          "clip_range": "lin_0.2"}  # fmt: skip
+    cfg = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", timesteps=128, n_envs=1,
+                    eval_episodes=0, hyperparams=hp)  # fmt: skip
+    train_run(cfg, tmp_path / "run")
+    theirs = PPO.load(tmp_path / "run" / "model.zip", device="cpu")
+    assert theirs.learning_rate(0.5) == pytest.approx(5e-4)  # the schedule SB3 trained with
+    assert theirs.clip_range(0.5) == pytest.approx(0.1)
+    env = gym.make("SafeJoint/SingleJoint-v0")
+    ours = load_model(tmp_path / "run" / "model.zip", "ppo", env, policy_kwargs=None)
+    obs = np.random.default_rng(0).normal(size=(8, *env.observation_space.shape))
+    np.testing.assert_array_equal(ours.predict(obs, deterministic=True)[0],
+                                  theirs.predict(obs, deterministic=True)[0])  # fmt: skip
