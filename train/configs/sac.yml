@@ -35,10 +35,17 @@ small: &small
   batch_size: 128
   policy_kwargs: {net_arch: [128, 128]}
 
+# success_bonus 5 (the env's default is 1): SAC's deterministic policy stopped short of
+# the target. Of 150 evaluation episodes of a PlanarReach agent (robust shield, seed 2,
+# 120k steps with 8 envs) 25 failed, 19 of them ending 5.5-10 cm from the target at low
+# speed with no joint near a limit. Robust shield, 60k steps: seeds 0 / 1 / 2 reach 1.00
+# / 0.90 / 0.90 with the bonus, 0.96 / 0.82 / 0.80 without (50 evaluation episodes
+# each). Not on PandaReach: seeds 0 / 1 at 100k steps gave 0.80 / 0.70 with it, 0.78 /
+# 0.88 without.
 SafeJoint/PlanarReach-v0:
   <<: *small
   n_timesteps: 60000
-  env_kwargs: {terminate_on_success: true}
+  env_kwargs: {terminate_on_success: true, success_bonus: 5.0}
 
 # PandaReach with joint-velocity targets (as in ppo.yml).
 SafeJoint/PandaReach-v0:
