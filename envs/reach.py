@@ -228,6 +228,9 @@ class ReachEnv(MujocoEnv):
         success_threshold: Distance counted as success, m.
         effort_weight: Weight of the effort term.
         success_bonus: Reward added on success (dense reward).
+        distance_scale: Length, m, that the ``target - ee`` slice of the normalized
+            observation is divided by (1.0: metres). A smaller one magnifies the last
+            centimetres of a reach (see docs/tasks.md).
         init_fraction: Initial positions are drawn in the central fraction of each range.
         keep_other_joints: Keep (frozen) joints that are not in ``joint_names``.
         render_mode: ``None``, ``"human"``, ``"rgb_array"`` or ``"depth_array"``.
@@ -268,6 +271,7 @@ class ReachEnv(MujocoEnv):
         success_threshold: float = 0.05,
         effort_weight: float = 0.01,
         success_bonus: float = 1.0,
+        distance_scale: float = 1.0,
         init_fraction: float = 0.8,
         keep_other_joints: bool = False,
         render_mode: str | None = None,
@@ -319,6 +323,14 @@ class ReachEnv(MujocoEnv):
             raise ValueError(f"Expected target_delta > 0 (s), got {target_delta}")
         if not (np.isfinite(success_threshold) and success_threshold > 0):
             raise ValueError(f"Expected success_threshold > 0 (m), got {success_threshold}")
+        real = isinstance(distance_scale, (int, float)) and not isinstance(distance_scale, bool)
+        if not (real and np.isfinite(distance_scale) and distance_scale > 0):
+            raise ValueError(f"Expected distance_scale > 0 (m), got {distance_scale!r}")
+        if distance_scale != 1.0 and observation != "normalized":
+            raise ValueError(
+                f"distance_scale applies to observation='normalized' only, got "
+                f"observation={observation!r} with distance_scale={distance_scale!r}"
+            )
         self.observation_mode: Observation = observation
         self.reward_type: RewardType = reward_type
         self.action_mode: ActionMode = action_mode
@@ -339,6 +351,8 @@ class ReachEnv(MujocoEnv):
         self.success_threshold = float(success_threshold)
         self.effort_weight = float(effort_weight)
         self.success_bonus = float(success_bonus)
+        self.distance_scale = float(distance_scale)
+        self._inv_distance_scale = 1.0 / self.distance_scale
         self.init_fraction = float(init_fraction)
         self.joint_names = tuple(joint_names)
         if not self.joint_names:
@@ -669,7 +683,8 @@ class ReachEnv(MujocoEnv):
         q_n = (q - self._mid) / self._half
         dq_n = dq * self._inv_dq
         if mode == "normalized":
-            return np.concatenate((q_n, dq_n, ee, self._target - ee, self._prev_action))
+            rel = (self._target - ee) * self._inv_distance_scale
+            return np.concatenate((q_n, dq_n, ee, rel, self._prev_action))
         return {
             "observation": np.concatenate((q_n, dq_n, ee, self._prev_action)),
             "achieved_goal": ee.copy(),

@@ -432,3 +432,33 @@ def test_her_sac_runs_on_the_goal_observation():
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
+
+
+@pytest.mark.parametrize("scale", [0.1, 0.05, 2.0])
+def test_distance_scale_divides_only_the_relative_target_slice(env_id, scale):
+    base, scaled = make(env_id), make(env_id, distance_scale=scale)
+    n = base.unwrapped.n_joints
+    o1, _ = base.reset(seed=3)
+    o2, _ = scaled.reset(seed=3)
+    a = np.full(n, 0.3, dtype=np.float32)
+    for _ in range(3):
+        rel = slice(2 * n + 3, 2 * n + 6)
+        np.testing.assert_allclose(o2[rel], o1[rel] / scale, rtol=1e-12, atol=1e-15)
+        rest = np.r_[0 : 2 * n + 3, 2 * n + 6 : 3 * n + 6]
+        np.testing.assert_array_equal(o2[rest], o1[rest])
+        assert scaled.observation_space.contains(o2)
+        o1, r1, *_ = base.step(a)
+        o2, r2, *_ = scaled.step(a)
+        assert r1 == r2  # the reward is in metres, whatever the observation's scale
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, float("nan"), float("inf"), True, "0.1"])
+def test_distance_scale_must_be_a_positive_length(bad):
+    with pytest.raises(ValueError, match=r"Expected distance_scale > 0 \(m\), got"):
+        make("SafeJoint/PlanarReach-v0", distance_scale=bad)
+
+
+@pytest.mark.parametrize("observation", ["raw", "goal"])
+def test_distance_scale_is_refused_where_there_is_no_relative_slice(observation):
+    with pytest.raises(ValueError, match="distance_scale applies to observation='normalized'"):
+        make("SafeJoint/PlanarReach-v0", observation=observation, distance_scale=0.1)
