@@ -47,8 +47,13 @@ SafeJoint/PlanarReach-v0:
   n_timesteps: 60000
   env_kwargs: {terminate_on_success: true, success_bonus: 5.0}
 
-# PandaReach with joint-velocity targets (as in ppo.yml).
+# PandaReach with joint-velocity targets (as in ppo.yml) and the target - ee observation
+# in units of 10 cm (distance_scale 0.1; in metres a 5 cm miss is an input of 0.05, and
+# the failed episodes came within 5-7 cm of the target without entering). Robust shield,
+# 100k steps, seeds 0 / 1 / 2: 0.98 / 0.86 / 0.94 success with it (tuning runs, 50
+# evaluation episodes each), 0.78 / 0.88 / 0.70 in metres (results/full at 30c6fc6); 80 %
+# training success after 42k-49k steps instead of 75k-94k.
 SafeJoint/PandaReach-v0:
   <<: *small
   n_timesteps: 100000
-  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity}
+  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity, distance_scale: 0.1}
