@@ -4,7 +4,7 @@ from safe_joint_env.train.config import ConfigError, RunConfig, load_hyperparams
 
 def test_default_then_env_entry():
     hp = load_hyperparams("ppo", "SafeJoint/PandaReach-v0")
-    assert hp["n_timesteps"] == 500000 and hp["policy_kwargs"] == {"net_arch": [128, 128]}
+    assert hp["n_timesteps"] == 300000 and hp["policy_kwargs"] == {"net_arch": [128, 128]}
     assert hp["n_steps"] == 128 and hp["n_epochs"] == 10  # the shared block, the default
     assert load_hyperparams("ppo", "Pendulum-v1")["n_timesteps"] == 100000  # default only
 

@@ -49,11 +49,14 @@ SafeJoint/PlanarReach-v0:
   shield_projection: scale
 
 # PandaReach: the action is a joint-velocity target (action_mode joint_velocity, tracked
-# by acc = ddq_max (action - dq / dq_max) before the shield; docs/tasks.md). Robust
-# shield, seed 0, 500k steps: 0.94 success (0.86 with joint accelerations, results/full
-# at df4bf5e), 80 % training success after 219k steps (311k).
+# by acc = ddq_max (action - dq / dq_max) before the shield; docs/tasks.md), and the
+# target - ee observation is in units of 10 cm (distance_scale 0.1, as in sac.yml).
+# Robust shield, 500k steps, seeds 1 / 2 while tuning: 1.00 / 0.98 success with the
+# scale, 80 % training success after 67k / 59k steps; in metres 0.94 / 0.78 (results/full
+# at 22bcf1a), 80 % after 169k / 157k. Training success at 300k steps 0.98 / 0.95 (0.95 /
+# 0.96 at 250k), hence 300k.
 SafeJoint/PandaReach-v0:
   <<: *reach
-  n_timesteps: 500000
+  n_timesteps: 300000
   policy_kwargs: {net_arch: [128, 128]}
-  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity}
+  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity, distance_scale: 0.1}
