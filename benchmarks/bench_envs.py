@@ -1,8 +1,10 @@
 """Env step benchmark: each env in both dynamics modes next to bare MuJoCo calls.
 
 For every env: median time of ``env.unwrapped.step(action)`` in kinematic and
-torque mode, and, on the same compiled model, a bare ``mj_kinematics`` and the
-bare physics the torque mode runs (``frame_skip`` x ``mj_step``). Usage:
+torque mode, of ``env.reset(seed=k)`` (a new target and initial state each time; the
+Panda's target draw queries self-collision), and, on the same compiled model, a bare
+``mj_kinematics`` and the bare physics the torque mode runs (``frame_skip`` x
+``mj_step``). Usage:
 ``MUJOCO_GL=egl python -m benchmarks.bench_envs``.
 """
 
@@ -62,16 +64,18 @@ def main() -> None:
             mujoco.mj_step(m, d, fs)
 
         t_s = median_us(physics, inner=20)
-        rows.append((env_id, env.dt, fs, t_kin, t_k, t_tor, t_s))
+        seeds = iter(range(10**9))
+        t_r = median_us(lambda env=env, s=seeds: env.reset(seed=next(s)), reps=15, inner=20)
+        rows.append((env_id, env.dt, fs, t_kin, t_k, t_tor, t_s, t_r))
     print("# Env step benchmark (env.unwrapped.step, medians)")
     print(f"machine: {machine()}; mujoco {mujoco.__version__}")
     print()
     print("| env | dt [s] | substeps | kinematic step | bare mj_kinematics | torque step "
-          "| bare physics (substeps x mj_step) | torque / physics |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|")
-    for env_id, dt, fs, t_kin, t_k, t_tor, t_s in rows:
+          "| bare physics (substeps x mj_step) | torque / physics | reset |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    for env_id, dt, fs, t_kin, t_k, t_tor, t_s, t_r in rows:
         print(f"| {env_id} | {dt:g} | {fs} | {t_kin:.1f} us | {t_k:.2f} us | {t_tor:.0f} us "
-              f"| {t_s:.0f} us | {t_tor / t_s:.2f}x |")  # fmt: skip
+              f"| {t_s:.0f} us | {t_tor / t_s:.2f}x | {t_r:.0f} us |")  # fmt: skip
     print()
     print("targets: kinematic PandaReach step <= 40 us; torque <= 2x bare physics")
 

@@ -449,6 +449,7 @@ class ReachEnv(MujocoEnv):
         self._collision_pairs = (
             _collision_filter(self.model, self._qadr, self._mid) if reject_self_collision else None
         )
+        self._collision_data: mujoco.MjData | None = None
 
     # ------------------------------------------------------------------ setup
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -638,7 +639,11 @@ class ReachEnv(MujocoEnv):
         if low is not None and self.ee_position_at(q)[2] < low:
             return False
         if self._collision_pairs is not None:
-            return not _in_self_collision(self.model, self._collision_pairs, self._qadr, q)
+            if self._collision_data is None:  # one scratch MjData for the queries
+                self._collision_data = mujoco.MjData(self.model)
+            return not _in_self_collision(
+                self.model, self._collision_pairs, self._qadr, q, self._collision_data
+            )
         return True
 
     def reset(
@@ -1229,11 +1234,21 @@ def _collision_filter(
     return pairs
 
 
-def _contacts(
-    model: mujoco.MjModel, qadr: NDArray[np.intp], q: NDArray[np.float64]
-) -> list[tuple[int, int]]:
-    """Geom pairs in contact at joint positions ``q`` (contacts enabled for the query only)."""
-    data = mujoco.MjData(model)
+def _contact_geoms(
+    model: mujoco.MjModel,
+    qadr: NDArray[np.intp],
+    q: NDArray[np.float64],
+    data: mujoco.MjData | None = None,
+) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """``(geom1, geom2)`` of the contacts at joint positions ``q`` (contacts enabled for the query).
+
+    The other joints stay at the model's ``qpos0``. ``data`` is a scratch ``MjData`` of
+    ``model`` to reuse (allocating one costs more than the query); None: a new one.
+    """
+    if data is None:
+        data = mujoco.MjData(model)
+    else:
+        data.qpos[:] = model.qpos0
     data.qpos[qadr] = q
     flag = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     saved = model.opt.disableflags
@@ -1243,10 +1258,24 @@ def _contacts(
         mujoco.mj_collision(model, data)
     finally:
         model.opt.disableflags = saved
-    return [(int(c.geom1), int(c.geom2)) for c in data.contact[: data.ncon]]
+    c = data.contact
+    return np.array(c.geom1), np.array(c.geom2)
+
+
+def _contacts(
+    model: mujoco.MjModel, qadr: NDArray[np.intp], q: NDArray[np.float64]
+) -> list[tuple[int, int]]:
+    """Geom pairs in contact at joint positions ``q`` (contacts enabled for the query only)."""
+    g1, g2 = _contact_geoms(model, qadr, q)
+    return list(zip(g1.tolist(), g2.tolist(), strict=True))
 
 
 def _in_self_collision(
-    model: mujoco.MjModel, pairs: NDArray[np.bool_], qadr: NDArray[np.intp], q: NDArray[np.float64]
+    model: mujoco.MjModel,
+    pairs: NDArray[np.bool_],
+    qadr: NDArray[np.intp],
+    q: NDArray[np.float64],
+    data: mujoco.MjData | None = None,
 ) -> bool:
-    return any(pairs[g1, g2] for g1, g2 in _contacts(model, qadr, q))
+    g1, g2 = _contact_geoms(model, qadr, q, data)
+    return bool(pairs[g1, g2].any())

@@ -729,7 +729,28 @@ def is_viable(
     q2, dq2, shape = _as_state(q, dq, limits.n)
     if not (np.isfinite(q2).all() and np.isfinite(dq2).all()):
         _raise_non_finite(q2, dq2, shape, limits)
-    params = kernel_params(limits, None if dt is None else _check_dt(dt), w)
+    params = _viable_params(limits, None if dt is None else _check_dt(dt), w)
     out = np.empty(q2.shape, dtype=np.bool_)
     _kernel.viable_loop(q2, dq2, params, out)
     return out.reshape(shape)
+
+
+_PARAMS_CACHE: dict[tuple[object, ...], NDArray[np.float64]] = {}
+
+
+def _viable_params(
+    limits: JointLimits, dt: float | None, w: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:func:`kernel_params` for validated arguments, reused across :func:`is_viable` calls.
+
+    (Deriving them costs more than testing a state; an env tests its initial state at
+    every reset.) The cached array is only read by the kernel.
+    """
+    key = (limits, dt, w.shape, w.tobytes())
+    hit = _PARAMS_CACHE.get(key)
+    if hit is None:
+        hit = kernel_params(limits, dt, w)
+        if len(_PARAMS_CACHE) >= _CACHE_MAX:
+            _PARAMS_CACHE.clear()
+        _PARAMS_CACHE[key] = hit
+    return hit

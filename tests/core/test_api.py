@@ -156,6 +156,27 @@ def test_is_viable_batch_and_w():
     np.testing.assert_array_equal(is_viable(q, dq, SINGLE, 10 / 3)[:, 0], [False, True, False])
 
 
+@pytest.mark.parametrize("limits", [SINGLE, PANDA, BAXTER], ids=["single", "panda", "baxter"])
+@pytest.mark.parametrize("dt", [None, 0.002, 0.05])
+def test_is_viable_reuses_exactly_the_parameters_it_would_derive(limits, dt):
+    import safe_joint_env.bounds as B
+
+    rng = np.random.default_rng(0)
+    span = limits.q_max - limits.q_min
+    q = rng.uniform(limits.q_min - 0.05 * span, limits.q_max + 0.05 * span, (2000, limits.n))
+    dq = rng.uniform(-1.1 * limits.dq_max, 1.1 * limits.dq_max, (2000, limits.n))
+    for w in (0.0, 0.3 * max_disturbance(limits, dt or 0.01)):
+        B._PARAMS_CACHE.clear()
+        cold = is_viable(q, dq, limits, w, dt=dt)
+        warm = is_viable(q, dq, limits, w, dt=dt)  # from the cache
+        np.testing.assert_array_equal(cold, warm)
+        key = next(k for k in B._PARAMS_CACHE if k[0] is limits and k[1] == dt)
+        w_arr = B._check_w_max(w, limits, None)
+        np.testing.assert_array_equal(B._PARAMS_CACHE[key], B.kernel_params(limits, dt, w_arr))
+        if dt is not None:  # and the object form, which derives its own
+            np.testing.assert_array_equal(warm, AccelerationBounds(limits, dt, w).is_viable(q, dq))
+
+
 def test_max_disturbance_values():
     np.testing.assert_allclose(max_disturbance(SINGLE, 0.1), [10 / 3])
     # alpha_2 = (dq_max - dt ddq_max) / (dt ddq_max), errata 4: Panda joint 6 at dt=0.1: 0.305.

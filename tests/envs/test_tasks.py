@@ -7,7 +7,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym
 import numpy as np
 import pytest
-from safe_joint_env.envs.reach import NEAR_LIMIT_BAND, _contacts
+from safe_joint_env.envs.reach import NEAR_LIMIT_BAND, _contacts, _in_self_collision
 
 from safe_joint_env import (
     AccelerationDisturbance,
@@ -462,3 +462,24 @@ def test_distance_scale_must_be_a_positive_length(bad):
 def test_distance_scale_is_refused_where_there_is_no_relative_slice(observation):
     with pytest.raises(ValueError, match="distance_scale applies to observation='normalized'"):
         make("SafeJoint/PlanarReach-v0", observation=observation, distance_scale=0.1)
+
+
+def test_the_reused_collision_query_equals_a_fresh_one():
+    # The target filter reuses one scratch MjData; a query after a colliding one (and
+    # after the env's own stepping) must give what a fresh MjData gives.
+    import mujoco
+
+    env = make("SafeJoint/PandaReach-v0")
+    u = env.unwrapped
+    env.reset(seed=0)
+    env.step(np.ones(7, dtype=np.float32))
+    scratch = mujoco.MjData(u.model)
+    lim, pairs = u.joint_limits, u._collision_pairs
+    rng = np.random.default_rng(1)
+    seen = 0
+    for _ in range(400):
+        q = rng.uniform(lim.q_min, lim.q_max)
+        fresh = any(pairs[c] for c in _contacts(u.model, u._qadr, q))
+        assert _in_self_collision(u.model, pairs, u._qadr, q, scratch) == fresh
+        seen += fresh
+    assert seen > 10  # colliding queries were among them
