@@ -14,10 +14,12 @@ train_on_applied: false
 env_kwargs:
   terminate_on_success: true
   action_mode: joint_velocity
+  distance_scale: 0.1
 gym_packages: []
 adapters_file: null
+shield_projection: clip
 adapter: null
-n_timesteps: 500000
+n_timesteps: 300000
 policy: MlpPolicy
 algo_kwargs:
   n_steps: 128

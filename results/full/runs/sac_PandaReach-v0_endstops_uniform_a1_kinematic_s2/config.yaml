@@ -14,6 +14,7 @@ train_on_applied: false
 env_kwargs:
   terminate_on_success: true
   action_mode: joint_velocity
+  distance_scale: 0.1
 gym_packages: []
 adapters_file: null
 shield_projection: clip

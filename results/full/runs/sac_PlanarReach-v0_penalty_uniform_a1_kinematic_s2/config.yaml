@@ -13,6 +13,7 @@ device: cpu
 train_on_applied: false
 env_kwargs:
   terminate_on_success: true
+  success_bonus: 5.0
 gym_packages: []
 adapters_file: null
 shield_projection: clip
