@@ -10,6 +10,7 @@ Panda's target draw queries self-collision), and, on the same compiled model, a 
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import gymnasium as gym
@@ -64,7 +65,7 @@ def main() -> None:
             mujoco.mj_step(m, d, fs)
 
         t_s = median_us(physics, inner=20)
-        seeds = iter(range(10**9))
+        seeds = itertools.count()  # a new target and initial state every reset
         t_r = median_us(lambda env=env, s=seeds: env.reset(seed=next(s)), reps=15, inner=20)
         rows.append((env_id, env.dt, fs, t_kin, t_k, t_tor, t_s, t_r))
     print("# Env step benchmark (env.unwrapped.step, medians)")

@@ -449,7 +449,8 @@ class ReachEnv(MujocoEnv):
         self._collision_pairs = (
             _collision_filter(self.model, self._qadr, self._mid) if reject_self_collision else None
         )
-        self._collision_data: mujoco.MjData | None = None
+        # one scratch MjData for the target filter's queries (allocating one costs more)
+        self._collision_data = mujoco.MjData(self.model) if reject_self_collision else None
 
     # ------------------------------------------------------------------ setup
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -639,8 +640,6 @@ class ReachEnv(MujocoEnv):
         if low is not None and self.ee_position_at(q)[2] < low:
             return False
         if self._collision_pairs is not None:
-            if self._collision_data is None:  # one scratch MjData for the queries
-                self._collision_data = mujoco.MjData(self.model)
             return not _in_self_collision(
                 self.model, self._collision_pairs, self._qadr, q, self._collision_data
             )
@@ -1275,7 +1274,8 @@ def _in_self_collision(
     pairs: NDArray[np.bool_],
     qadr: NDArray[np.intp],
     q: NDArray[np.float64],
-    data: mujoco.MjData | None = None,
+    data: mujoco.MjData,
 ) -> bool:
+    """Whether a filtered geom pair touches at ``q`` (``data``: a scratch ``MjData`` of ``model``)."""
     g1, g2 = _contact_geoms(model, qadr, q, data)
     return bool(pairs[g1, g2].any())

@@ -746,7 +746,7 @@ def _viable_params(
     (Deriving them costs more than testing a state; an env tests its initial state at
     every reset.) The cached array is only read by the kernel.
     """
-    key = (limits, dt, w.shape, w.tobytes())
+    key = (limits, dt, _w_key(w))
     hit = _PARAMS_CACHE.get(key)
     if hit is None:
         hit = kernel_params(limits, dt, w)
