@@ -123,7 +123,7 @@ def main() -> None:
     dqx = rng.uniform(-PANDA.dq_max, PANDA.dq_max, (args.batch, 7))
     batch_x = median_ns(lambda: bounds(qx, dqx), 7) / qx.size
     serial = (
-        median_ns(lambda: _kernel.bounds_loop(qb, dqb, bounds._kparams, DT, False, lo, hi), 7)
+        median_ns(lambda: _kernel.bounds_loop(qb, dqb, bounds._kparams, DT, None, lo, hi), 7)
         / qb.size
     )
     old = None
@@ -139,7 +139,7 @@ def main() -> None:
         )
         new_par = (
             median_ns(
-                lambda: _kernel.bounds_loop_parallel(qb, dqb, bounds._kparams, DT, False, lo, hi), 7
+                lambda: _kernel.bounds_loop_parallel(qb, dqb, bounds._kparams, DT, None, lo, hi), 7
             )
             / qb.size
         )

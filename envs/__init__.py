@@ -9,7 +9,17 @@ Importing this package registers (``max_episode_steps`` set at registration):
 :class:`ReachEnv` builds the same task from any MJCF/URDF robot.
 """
 
-from safe_joint_env.envs.acceleration_control import (
+from safe_joint_env.errors import ExtraNotInstalled, require_extra
+
+require_extra("safe_joint_env.envs (the SafeJoint/* envs, AccelerationControl)", "envs")
+try:  # what Gymnasium's MuJoCo envs import (its own 'mujoco' extra)
+    import gymnasium.envs.mujoco.mujoco_env  # noqa: F401
+except ImportError as exc:
+    raise ExtraNotInstalled(
+        "safe_joint_env.envs (the SafeJoint/* envs, AccelerationControl)", "envs", exc.name
+    ) from exc
+
+from safe_joint_env.envs.acceleration_control import (  # noqa: E402
     AccelerationControl,
     Calibration,
     calibrate,

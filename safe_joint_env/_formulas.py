@@ -281,6 +281,9 @@ def _s_lnot(c):
     return not c
 
 
+#: The scalar ops that are Python functions of one line (numba inlines them in place).
+TINY_OPS: tuple[Callable, ...] = (_s_where, _s_lnot)
+
 #: Scalar operations (plain Python, and what numba compiles).
 SCALAR_OPS: dict[str, Callable] = {
     "minimum": min,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import pathlib
 import types
 from typing import Any
@@ -39,47 +40,26 @@ from safe_joint_env._formulas import (  # noqa: F401  (re-exported codes and row
 
 
 def joint_bounds(q, dq, params, j, dt, inv_dt, naive, with_codes):
-    if params.shape[0] < PARAM_ROWS:  # only the five input rows: derive the others
-        return _joint_bounds5(q, dq, params, j, dt, inv_dt, naive, with_codes)
-    return _joint_bounds_full(q, dq, params, j, dt, inv_dt, naive, with_codes)
-
-
-def joint_bounds_full(q, dq, params, j, dt, inv_dt, naive, with_codes):
     """Acceleration box of joint ``j`` at state ``(q, dq)``.
 
-    Returns ``(lower, upper, active_lower, active_upper, viable, conflict)``: the box in
-    rad/s^2 (always ``-ddq_max <= lower <= upper <= ddq_max``), the codes of the
-    constraints that set each side, membership of the robust kernel (Eq. 11 with the
-    slacks of ``params``) and whether, for a viable state, the raw bounds crossed by
-    more than ``params[P_CTOL]`` (the box is then their midpoint).
+    ``params`` is the full (``PARAM_ROWS``, n) array of
+    :func:`safe_joint_env.bounds.kernel_params`. Returns ``(lower, upper, active_lower,
+    active_upper, viable, conflict)``: the box in rad/s^2 (always ``-ddq_max <= lower <=
+    upper <= ddq_max``), the codes of the constraints that set each side, membership of
+    the robust kernel (Eq. 11 with the slacks of ``params``) and whether, for a viable
+    state, the raw bounds crossed by more than ``params[P_CTOL]`` (the box is then their
+    midpoint).
     """
-    if naive:
-        lo, hi, c_lo, c_hi = _naive_box(
-            q, dq, params[0, j], params[1, j], params[2, j], params[3, j], params[4, j],
-            dt, inv_dt, with_codes,
-        )  # fmt: skip
-        up_ok, down_ok = _kernel_sides(
-            q, dq, params[0, j], params[1, j], params[2, j], params[5, j], params[6, j],
-            params[7, j], params[8, j],
-        )  # fmt: skip
-        lo, hi, crossed = _collapse(lo, hi, params[3, j])
-        return lo, hi, c_lo, c_hi, up_ok and down_ok, crossed
-    return _viability_box(
-        q, dq, params[0, j], params[1, j], params[2, j], params[3, j], params[4, j],
-        params[5, j], params[6, j], params[7, j], params[8, j], params[9, j], params[10, j],
-        dt, inv_dt, with_codes,
-    )  # fmt: skip
-
-
-def joint_bounds5(q, dq, params, j, dt, inv_dt, naive, with_codes):
-    """:func:`joint_bounds` for a (5, n) ``params`` (limits and ``w``): derived per call."""
-    q_min = params[0, j]
-    q_max = params[1, j]
-    dq_max = params[2, j]
-    ddq_max = params[3, j]
-    w = params[4, j]
-    brake, eps_q, eps_v2, eps_v, ctol = _derived_params(q_min, q_max, dq_max, ddq_max, w, dt)
-    if naive:
+    q_min = params[P_QMIN, j]
+    q_max = params[P_QMAX, j]
+    dq_max = params[P_DQMAX, j]
+    ddq_max = params[P_DDQMAX, j]
+    w = params[P_W, j]
+    brake = params[P_BRAKE, j]
+    eps_q = params[P_EPSQ, j]
+    eps_v2 = params[P_EPSV2, j]
+    eps_v = params[P_EPSV, j]
+    if naive is not None and naive:  # None: pruned at compile time (see bounds_loop)
         lo, hi, c_lo, c_hi = _naive_box(
             q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, with_codes
         )
@@ -87,29 +67,28 @@ def joint_bounds5(q, dq, params, j, dt, inv_dt, naive, with_codes):
         lo, hi, crossed = _collapse(lo, hi, ddq_max)
         return lo, hi, c_lo, c_hi, up_ok and down_ok, crossed
     return _viability_box(
-        q, dq, q_min, q_max, dq_max, ddq_max, w, brake, eps_q, eps_v2, eps_v, 0.0, ctol,
-        dt, inv_dt, with_codes,
+        q, dq, q_min, q_max, dq_max, ddq_max, w, brake, eps_q, eps_v2, eps_v,
+        params[P_PAPER, j], params[P_CTOL, j], dt, inv_dt, with_codes,
     )  # fmt: skip
 
 
 def in_kernel(q, dq, params, j):
     """Membership of the robust viability kernel (Eq. 9-11, with the slacks of ``params``)."""
-    if params.shape[0] < PARAM_ROWS:
-        _, eps_q, eps_v2, eps_v, _ = _derived_params(
-            params[0, j], params[1, j], params[2, j], params[3, j], params[4, j], 0.0
-        )
-        return _in_kernel_sides(q, dq, params[0, j], params[1, j], params[2, j],
-                                params[3, j] - params[4, j], eps_q, eps_v2, eps_v)  # fmt: skip
     up_ok, down_ok = _kernel_sides(
-        q, dq, params[0, j], params[1, j], params[2, j], params[5, j], params[6, j],
-        params[7, j], params[8, j],
+        q, dq, params[P_QMIN, j], params[P_QMAX, j], params[P_DQMAX, j], params[P_BRAKE, j],
+        params[P_EPSQ, j], params[P_EPSV2, j], params[P_EPSV, j],
     )  # fmt: skip
     return up_ok and down_ok
 
 
-def in_kernel_sides(q, dq, q_min, q_max, dq_max, brake, eps_q, eps_v2, eps_v):
-    up_ok, down_ok = _kernel_sides(q, dq, q_min, q_max, dq_max, brake, eps_q, eps_v2, eps_v)
-    return up_ok and down_ok
+def method_flag(method: str) -> bool | None:
+    """The loops' ``naive`` argument for a method: ``True`` for Eq. (2), ``None`` otherwise.
+
+    ``None`` (not ``False``) is typed apart by numba, which then leaves Eq. (2) out of the
+    compiled loop: the viability method compiles only its own formulas (a cold start
+    about 0.5 s shorter). ``False`` selects the viability method too, compiling both.
+    """
+    return True if method == "naive" else None
 
 
 def bounds_loop(q, dq, params, dt, naive, lo, hi):
@@ -318,16 +297,36 @@ def shield_row(
     return bad_states, invalid, math.sqrt(corr2), intervened, viable_all
 
 
-def shield_one(q, dq, action, params, dt, naive, center, half, scale, brake_invalid, out):
-    """:func:`shield_row` for one state (n,) into ``out`` (8, 1, n): the per-env shield's call.
+#: Layout of the per-env shield's flat ``work`` buffer (n joints): ``params`` rows
+#: (``PARAM_ROWS``), the action map's ``center`` and ``half`` (one row each), the three
+#: scalars ``dt, scale, brake_invalid``, then ``out`` (``OUT_ROWS``, 1, n). One flat
+#: buffer keeps the compiled call at five arguments (its dispatch cost grows with each).
+WORK_CFG = PARAM_ROWS + 2
+WORK_SCALARS = 4
 
-    A cached loop of its own (the caller, ``wrappers._common.row_step``, stays small and
-    compiles in well under a second; inlined there, the kernel compiled anew in every
-    process, for each action dtype).
+
+def shield_step(q, dq, action, work, naive):
+    """:func:`shield_row` for one state (n,) with everything else in ``work`` (see WORK_CFG).
+
+    ``naive`` is :func:`method_flag` of the method. Returns ``(bad, correction,
+    intervened, viable, recovery, invalid)``: ``bad`` counts the non-finite states, plus
+    one for a non-finite action that is not braked (nonzero: the caller raises);
+    ``recovery`` is ``not (viable or naive)``. The kernel's ``out`` rows go to ``work``.
     """
-    return _shield_row(
-        q, dq, action, params, dt, 1.0 / dt, naive, center, half, scale, brake_invalid, out, 0
-    )
+    n = q.shape[0]
+    k = WORK_CFG * n
+    p = work[:k].reshape((WORK_CFG, n))
+    dt = work[k]
+    brake = work[k + 3] != 0.0
+    out = work[k + WORK_SCALARS : k + WORK_SCALARS + OUT_ROWS * n].reshape((OUT_ROWS, 1, n))
+    bs, invalid, corr, intervened, viable = _shield_row(
+        q, dq, action, p[:PARAM_ROWS], dt, 1.0 / dt, naive, p[PARAM_ROWS], p[PARAM_ROWS + 1],
+        work[k + 2] != 0.0, brake, out, 0,
+    )  # fmt: skip
+    bad = bs + 1 if invalid and not brake else bs
+    is_naive = naive is not None and naive
+    viable = bool(viable)
+    return bad, float(corr), bool(intervened), viable, not (viable or is_naive), bool(invalid)
 
 
 def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_invalid, out, flags):
@@ -342,7 +341,7 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
     ``||applied / ddq_max - u||`` (finite for any finite action). A row with a
     non-finite action gets the box's strongest deceleration (``lower`` when moving
     up, ``upper`` when moving down) when ``brake_invalid``; otherwise it is counted.
-    Each row is :func:`shield_row` (as :func:`shield_one` is, for the per-env shield).
+    Each row is :func:`shield_row` (as in :func:`shield_step`, the per-env shield's call).
 
     Writes ``out[OUT_*]`` (m, n) and ``flags[FLAG_*]`` (m,): correction
     ``||(applied - proposed) / ddq_max||``, intervened, all joints viable, invalid.
@@ -372,6 +371,7 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
 
 _prange = range
 
+
 try:  # pragma: no cover - exercised through both branches in CI via NUMBA_DISABLE_JIT
     import numba as _numba
 except ImportError:  # pragma: no cover
@@ -392,11 +392,7 @@ _py_f = dict(
     _naive_box=PY.naive_box,
     _kernel_sides=PY.kernel_sides,
     _collapse=PY.collapse,
-    _derived_params=PY.derived_params,
 )
-_py_f["_joint_bounds5"] = _pure(joint_bounds5, **_py_f)
-_py_f["_joint_bounds_full"] = _pure(joint_bounds_full, **_py_f)
-_py_f["_in_kernel_sides"] = _pure(in_kernel_sides, **_py_f)
 py_joint_bounds = _pure(joint_bounds, **_py_f)
 py_in_kernel = _pure(in_kernel, **_py_f)
 py_bounds_loop = _pure(bounds_loop, _joint_bounds=py_joint_bounds)
@@ -405,7 +401,7 @@ py_viable_loop = _pure(viable_loop, _in_kernel=py_in_kernel)
 py_zoh_loop = zoh_loop
 py_shield_row = _pure(shield_row, _joint_bounds=py_joint_bounds)
 py_shield_loop = _pure(shield_loop, _shield_row=py_shield_row)
-py_shield_one = _pure(shield_one, _shield_row=py_shield_row)
+py_shield_step = _pure(shield_step, _shield_row=py_shield_row)
 py_excess_loop = excess_loop
 
 _GENERIC_CACHE: dict[int, tuple[object, object]] = {}
@@ -468,18 +464,77 @@ def _keyed(fn: types.FunctionType, name: str | None = None) -> types.FunctionTyp
     return out
 
 
+def _warm_states() -> int:
+    raw = os.environ.get("SAFE_JOINT_ENV_JIT_AFTER", "")
+    try:
+        value = int(raw) if raw.strip() else 8192
+    except ValueError:
+        raise ValueError(
+            f"Expected SAFE_JOINT_ENV_JIT_AFTER to be a number of joint states, got {raw!r}"
+        ) from None
+    if value < 0:
+        raise ValueError(f"Expected SAFE_JOINT_ENV_JIT_AFTER >= 0, got {value}")
+    return value
+
+
+#: Joint states each loop serves in plain Python in a process before numba compiles it
+#: (or loads it from its disk cache): about 0.2-0.3 s of Python work. Set by the
+#: environment variable ``SAFE_JOINT_ENV_JIT_AFTER`` (0: compile at the first call).
+WARM_STATES = _warm_states()
+
+
+class Tiered:
+    """A cached numba loop whose first calls run the same source in plain Python.
+
+    Calls run the plain-Python version (``python``, this module's code bound to the
+    scalar formulas) while they add up to at most :data:`WARM_STATES` joint states
+    (``args[0].size``); the first call past that compiles the loop with numba, or loads
+    it from numba's disk cache, and it serves every later call. A first call with an
+    empty cache thus answers in milliseconds instead of waiting seconds for the
+    compiler, and short scripts never compile. Both versions compute the same numbers
+    (tested bitwise, tests/core/test_tiered.py). After the switch the module attribute
+    is the numba dispatcher itself (no wrapper in the call).
+    """
+
+    __slots__ = ("__name__", "_left", "compiled", "python")
+
+    def __init__(self, name: str, python: Any, compiled: Any) -> None:
+        self.__name__ = name
+        self.python = python
+        self.compiled = compiled
+        self._left = WARM_STATES
+
+    @property
+    def py_func(self) -> Any:
+        """The compiled loop's Python function (numba's ``py_func``)."""
+        return self.compiled.py_func
+
+    def __call__(self, *args: Any) -> Any:
+        left = self._left - args[0].size
+        if left >= 0:
+            self._left = left
+            return self.python(*args)
+        self._left = -1
+        globals()[self.__name__] = self.compiled
+        return self.compiled(*args)
+
+
 if COMPILED:
     # Inlined into the cached loops below (never cached on their own: see _keyed).
-    _inline = _numba.njit(cache=False, error_model="numpy", inline="always")
-    NB = _formulas.instantiate(_formulas.SCALAR_OPS, wrap=_inline)
+    # Helpers compile once per process each and LLVM inlines them into the cached loops;
+    # numba-level inlining (``inline="always"``) re-typed every body at every call site
+    # and tripled the first compilation (14.8 s against 4.5 s for the first acc_bounds).
+    # Only the one-line scalar ops are inlined at numba's level (no call of their own).
+    _inline = _numba.njit(cache=False, error_model="numpy")
+    _tiny = _numba.njit(cache=False, error_model="numpy", inline="always")
+    NB = _formulas.instantiate(
+        _formulas.SCALAR_OPS,
+        wrap=lambda fn: (_tiny if fn in _formulas.TINY_OPS else _inline)(fn),
+    )
     _viability_box = NB.viability_box
     _naive_box = NB.naive_box
     _kernel_sides = NB.kernel_sides
     _collapse = NB.collapse
-    _derived_params = NB.derived_params
-    _joint_bounds5 = _inline(joint_bounds5)
-    _joint_bounds_full = _inline(joint_bounds_full)
-    _in_kernel_sides = _inline(in_kernel_sides)
     _cache_jit = _numba.njit(cache=True, error_model="numpy")
 
     def _jit(fn: types.FunctionType) -> Any:
@@ -493,15 +548,15 @@ if COMPILED:
     bounds_loop_parallel = _numba.njit(cache=True, error_model="numpy", parallel=True)(
         _keyed(bounds_loop, "bounds_loop_parallel")
     )
-    bounds_loop = _jit(bounds_loop)
-    detail_loop = _jit(detail_loop)
-    viable_loop = _jit(viable_loop)
-    zoh_loop = _jit(zoh_loop)
     _shield_row = _inline(shield_row)
     shield_row = _shield_row
-    shield_loop = _jit(shield_loop)
-    shield_one = _jit(shield_one)
-    excess_loop = _jit(excess_loop)
+    bounds_loop = Tiered("bounds_loop", py_bounds_loop, _jit(bounds_loop))
+    detail_loop = Tiered("detail_loop", py_detail_loop, _jit(detail_loop))
+    viable_loop = Tiered("viable_loop", py_viable_loop, _jit(viable_loop))
+    zoh_loop = Tiered("zoh_loop", py_zoh_loop, _jit(zoh_loop))
+    shield_loop = Tiered("shield_loop", py_shield_loop, _jit(shield_loop))
+    shield_step = Tiered("shield_step", py_shield_step, _jit(shield_step))
+    excess_loop = Tiered("excess_loop", py_excess_loop, _jit(excess_loop))
 else:  # pragma: no cover
     globals().update(_py_f)
     _joint_bounds = py_joint_bounds
@@ -513,5 +568,5 @@ else:  # pragma: no cover
     viable_loop = py_viable_loop
     shield_row = py_shield_row
     shield_loop = py_shield_loop
-    shield_one = py_shield_one
+    shield_step = py_shield_step
     bounds_loop_parallel = py_bounds_loop

@@ -303,9 +303,13 @@ def _as_state(q: ArrayLike, dq: ArrayLike, n: int) -> tuple[NDArray, NDArray, tu
     if dq.shape != q.shape:
         raise StateError(f"Expected dq to have the shape of q {q.shape}, got {dq.shape}")
     shape = q.shape
+    q2 = np.ascontiguousarray(q.reshape(-1, n))
+    dq2 = np.ascontiguousarray(dq.reshape(-1, n))
+    # numba types read-only arrays apart: one compiled version serves both (a copy of a
+    # read-only state, e.g. an env's view, costs less than a second compilation)
     return (
-        np.ascontiguousarray(q.reshape(-1, n)),
-        np.ascontiguousarray(dq.reshape(-1, n)),
+        q2 if q2.flags.writeable else q2.copy(),
+        dq2 if dq2.flags.writeable else dq2.copy(),
         shape,
     )
 
@@ -396,6 +400,7 @@ class AccelerationBounds:
         "_limits",
         "_method",
         "_naive",
+        "_naive_flag",
         "_params",
         "_recovery",
         "_w_max",
@@ -417,6 +422,7 @@ class AccelerationBounds:
             raise SafeJointError(f"Expected method to be one of {METHODS}, got {method!r}")
         self._method = method
         self._naive = method == "naive"
+        self._naive_flag = _kernel.method_flag(method)
         if bound not in BOUNDS:
             raise SafeJointError(f"Expected bound to be one of {BOUNDS}, got {bound!r}")
         self._bound = bound
@@ -432,11 +438,6 @@ class AccelerationBounds:
             limits, self._dt, self._w_max, paper_recovery=recovery == "paper"
         )
         self._params = self._kparams[:5]
-        # Compile (or load from numba's cache) now, not in the first control step.
-        zero = np.zeros((1, limits.n))
-        _kernel.bounds_loop(
-            zero, zero, self._kparams, self._dt, self._naive, zero.copy(), zero.copy()
-        )
 
     @property
     def limits(self) -> JointLimits:
@@ -513,7 +514,7 @@ class AccelerationBounds:
             lo = lo.reshape(q2.shape)
             hi = hi.reshape(q2.shape)
         loop = _kernel.bounds_loop_parallel if q2.size >= _PARALLEL_MIN else _kernel.bounds_loop
-        if loop(q2, dq2, self._kparams, self._dt, self._naive, lo, hi):
+        if loop(q2, dq2, self._kparams, self._dt, self._naive_flag, lo, hi):
             _raise_non_finite(q2, dq2, shape, self._limits)
         if out is not None:
             return AccBounds(out[0], out[1])
@@ -533,7 +534,17 @@ class AccelerationBounds:
         viable = np.empty(q2.shape, dtype=np.bool_)
         conflict = np.empty(q2.shape, dtype=np.bool_)
         if _kernel.detail_loop(
-            q2, dq2, self._kparams, self._dt, self._naive, lo, hi, act_lo, act_hi, viable, conflict
+            q2,
+            dq2,
+            self._kparams,
+            self._dt,
+            self._naive_flag,
+            lo,
+            hi,
+            act_lo,
+            act_hi,
+            viable,
+            conflict,
         ):
             _raise_non_finite(q2, dq2, shape, self._limits)
         return BoundsDetail(*(a.reshape(shape) for a in (lo, hi, act_lo, act_hi, viable, conflict)))

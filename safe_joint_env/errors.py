@@ -7,8 +7,13 @@ callers who do not care about the finer classes.
 
 from __future__ import annotations
 
+import importlib.util
+
+from gymnasium.error import DependencyNotInstalled
+
 __all__ = [
     "DisturbanceError",
+    "ExtraNotInstalled",
     "JointLimitsError",
     "SafeJointError",
     "StateError",
@@ -29,3 +34,49 @@ class StateError(SafeJointError):
 
 class DisturbanceError(SafeJointError):
     """Disturbance bound that is negative, malformed or past the admissible maximum."""
+
+
+#: The modules each optional extra of the package installs (what ``missing_extra`` checks).
+EXTRA_MODULES: dict[str, tuple[str, ...]] = {
+    "envs": ("mujoco", "imageio"),
+    "train": ("yaml", "stable_baselines3", "torch", "matplotlib", "tqdm", "rich"),
+    "video": ("imageio", "imageio_ffmpeg"),
+    "ray": ("ray",),
+}
+
+
+def install_hint(extra: str) -> str:
+    """The pip command that installs ``extra``."""
+    return f'pip install "safe-joint-env[{extra}]"'
+
+
+class ExtraNotInstalled(DependencyNotInstalled, ImportError):
+    """A part of the package whose optional extra is not installed.
+
+    A Gymnasium ``DependencyNotInstalled`` (as Gymnasium raises for its own extras) and
+    an ``ImportError``; the message names the extra and the pip command.
+    """
+
+    def __init__(self, what: str, extra: str, module: str | None = None) -> None:
+        self.extra = extra
+        self.module = module
+        why = f" (no module named {module!r})" if module else ""
+        super().__init__(f"{what} needs the {extra!r} extra{why}: {install_hint(extra)}")
+
+
+def missing_module(extra: str) -> str | None:
+    """The first module of ``extra`` that cannot be imported, or None (no import is run)."""
+    for module in EXTRA_MODULES[extra]:
+        try:
+            if importlib.util.find_spec(module) is None:
+                return module
+        except (ImportError, ValueError):
+            return module
+    return None
+
+
+def require_extra(what: str, extra: str) -> None:
+    """Raise :class:`ExtraNotInstalled` when a module of ``extra`` is missing."""
+    module = missing_module(extra)
+    if module is not None:
+        raise ExtraNotInstalled(what, extra, module)

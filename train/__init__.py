@@ -1,4 +1,60 @@
 """Stable-Baselines3 training and evaluation with and without the shield.
 
-``python -m safe_joint_env.train train|evaluate|compare``; see the README's "Training" section.
+``safe-joint-env train|evaluate|compare|reproduce`` (or ``python -m safe_joint_env.train``);
+see the README's "Training" section. :func:`main` checks the optional extras a command
+needs before it imports them.
 """
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from safe_joint_env.errors import install_hint, missing_module
+
+__all__ = ["main", "missing_extras"]
+
+#: The extras each subcommand needs (``--video`` adds ``video``, ``--backend ray`` ``ray``).
+COMMAND_EXTRAS: dict[str, tuple[str, ...]] = {
+    "train": ("train",),
+    "evaluate": ("train",),
+    "compare": ("train",),
+    "reproduce": ("train",),
+}
+
+
+def missing_extras(argv: Sequence[str]) -> tuple[str, str, str] | None:
+    """``(command, extra, module)`` for the first extra ``argv`` needs that is missing.
+
+    The command is the first argument that is not an option (``None`` for bare
+    ``--help``, which needs the ``train`` extra too: the parser lists its choices).
+    """
+    command = next((a for a in argv if not a.startswith("-")), None)
+    extras = list(COMMAND_EXTRAS.get(command or "", ("train",)))
+    if command == "evaluate" and any(a == "--video" or a.startswith("--video=") for a in argv):
+        extras.append("video")
+    if command == "compare" and ("ray" in argv or "--backend=ray" in argv):
+        extras.append("ray")
+    for extra in extras:
+        module = missing_module(extra)
+        if module is not None:
+            return command or "", extra, module
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``safe-joint-env``: one ``error:`` line and exit 2 for a missing extra."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    missing = missing_extras(args)
+    if missing is not None:
+        command, extra, module = missing
+        what = f"safe-joint-env {command}".rstrip()
+        print(
+            f"error: {what} needs the {extra!r} extra (no module named {module!r}): "
+            f"{install_hint(extra)}",
+            file=sys.stderr,
+        )
+        return 2
+    from safe_joint_env.train.cli import main as cli_main
+
+    return cli_main(args)

@@ -1,5 +1,5 @@
 """``python -m safe_joint_env.train``."""
 
-from safe_joint_env.train.cli import main
+from safe_joint_env.train import main
 
 raise SystemExit(main())

@@ -27,7 +27,6 @@ __all__ = [
     "refuse_action_wrappers",
     "refuse_unknown_actions",
     "resolve_joint_access",
-    "row_step",
     "run_shield_kernel",
 ]
 
@@ -106,7 +105,8 @@ def run_shield_kernel(
     out = np.empty((_kernel.OUT_ROWS, m, n))
     flags = np.empty((_kernel.FLAG_ROWS, m))
     bad_states, bad_actions = _kernel.shield_loop(
-        q2, dq2, actions, bounds._kparams, bounds.dt, bounds.method == "naive", center, half, scale, brake,
+        q2, dq2, actions, bounds._kparams, bounds.dt, _kernel.method_flag(bounds.method), center,
+        half, scale, brake,
         out, flags,
     )  # fmt: skip
     if bad_states:
@@ -650,62 +650,15 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
 
 
 # ----------------------------------------------------------------- one env's shield step
-# Layout of the flat work buffer of one shield (n joints): the kernel's parameter rows
-# (``_kernel.PARAM_ROWS``: limits, w_max and the derived slacks, computed once), the
-# action map, the four scalars (dt, naive, scale, brake), and the kernel's output rows.
-# One flat buffer keeps the compiled call at four array arguments (its dispatch cost
-# grows with each argument).
-_P = _kernel.PARAM_ROWS
+# The per-env shield's call is ``_kernel.shield_step(q, dq, action, work, naive)``.
 
 
 def work_layout(n: int) -> dict[str, int]:
-    """Offsets of the parts of :func:`make_work`'s buffer for ``n`` joints."""
-    return {"params": 0, "center": _P * n, "half": (_P + 1) * n, "cfg": (_P + 2) * n,
-            "out": (_P + 2) * n + 4, "size": (_P + 10) * n + 4}  # fmt: skip
-
-
-def _row_step(q, dq, a, work):  # type: ignore[no-untyped-def]
-    """``_kernel.shield_one`` for one state (n,) with everything else in ``work``.
-
-    Returns ``(bad, correction, intervened, viable, recovery, invalid)``: ``bad`` counts
-    the non-finite states and actions (nonzero: the caller raises), ``recovery`` is
-    ``not (viable or naive)``; the kernel's ``out`` rows (8, n) are written to ``work``
-    (see :func:`work_layout`). One flat tuple that the caller reads without more work.
-    """
-    n = q.shape[0]
-    k = (_P + 2) * n
-    p = work[:k].reshape((_P + 2, n))
-    dt = work[k]
-    naive = work[k + 1] != 0.0
-    brake = work[k + 3] != 0.0
-    out = work[k + 4 : k + 4 + 8 * n].reshape((8, 1, n))
-    bs, invalid, corr, intervened, viable = _kernel.shield_one(
-        q, dq, a, p[:_P], dt, naive, p[_P], p[_P + 1], work[k + 2] != 0.0, brake, out
-    )
-    bad = bs + 1 if invalid and not brake else bs
-    viable = bool(viable)  # (no-ops when compiled; numpy scalars become Python's without numba)
-    return bad, float(corr), bool(intervened), viable, not (viable or naive), bool(invalid)
-
-
-if _kernel.COMPILED:
-    import numba as _numba
-
-    # Not cached on disk: numba keys a cache entry on this file alone, so a cached
-    # row_step would keep the kernel it links in when _kernel/_formulas change (a stale,
-    # silently different box). It calls the cached _kernel.shield_one, so compiling it
-    # takes well under a second per process and argument types.
-    row_step = _numba.njit(cache=False, error_model="numpy")(_row_step)
-else:  # pragma: no cover - the pure-Python kernel
-
-    def row_step(q, dq, a, work):  # type: ignore[no-untyped-def]
-        """Pure-Python :func:`_row_step` (contiguous copies for the reshapes)."""
-        n = len(q)
-        return _row_step(
-            np.ascontiguousarray(q, dtype=np.float64).reshape(n),
-            np.ascontiguousarray(dq, dtype=np.float64).reshape(n),
-            np.ascontiguousarray(a, dtype=np.float64).reshape(n),
-            work,
-        )
+    """Offsets of the parts of :func:`make_work`'s buffer for ``n`` joints (``_kernel.WORK_CFG``)."""
+    cfg = _kernel.WORK_CFG * n
+    out = cfg + _kernel.WORK_SCALARS
+    return {"params": 0, "center": _kernel.PARAM_ROWS * n, "half": (_kernel.PARAM_ROWS + 1) * n,
+            "cfg": cfg, "out": out, "size": out + _kernel.OUT_ROWS * n}  # fmt: skip
 
 
 def make_work(
@@ -715,14 +668,15 @@ def make_work(
     scale: bool,
     brake: bool,
 ) -> NDArray[np.float64]:
-    """The flat work buffer of :func:`row_step` for one shield."""
+    """The flat work buffer of ``_kernel.shield_step`` for one shield."""
     n = bounds.limits.n
     lay = work_layout(n)
     work = np.zeros(lay["size"])
-    work[: _P * n] = bounds._kparams.reshape(-1)
+    work[: _kernel.PARAM_ROWS * n] = bounds._kparams.reshape(-1)
     work[lay["center"] : lay["center"] + n] = center
     work[lay["half"] : lay["half"] + n] = half
-    work[lay["cfg"] : lay["cfg"] + 4] = (bounds.dt, bounds.method == "naive", scale, brake)
+    # dt, (unused), scale, brake: the slots _kernel.shield_step reads
+    work[lay["cfg"] : lay["cfg"] + _kernel.WORK_SCALARS] = (bounds.dt, 0.0, scale, brake)
     return work
 
 

@@ -23,7 +23,6 @@ from safe_joint_env.wrappers._common import (
     make_work,
     refuse_unknown_actions,
     resolve_joint_access,
-    row_step,
     work_layout,
 )
 
@@ -209,6 +208,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             self.bounds, self._map.center, self._map.half, projection == "scale",
             on_invalid_action == "brake",
         )  # fmt: skip
+        self._method_flag = _kernel.method_flag(method)
         self._shape = (n,)
         self._bind_views()
         self._budget = self.bounds.w_max + 1e-12 * self.joint_limits.ddq_max
@@ -321,7 +321,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
     def _project(self, action: ArrayLike) -> tuple[NDArray[np.float64], tuple[Any, ...]]:
         """One compiled kernel call: the applied action and the kernel's result tuple.
 
-        The tuple is ``row_step``'s ``(bad, correction, intervened, viable, recovery, invalid)``.
+        The tuple is ``_kernel.shield_step``'s ``(bad, correction, intervened, viable, recovery, invalid)``.
         """
         a = action  # read only: the caller's array stays untouched
         if not (
@@ -335,7 +335,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         q, dq = self._read_state()
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
-        r = row_step(q, dq, acc, self._work)
+        r = _kernel.shield_step(q, dq, acc, self._work, self._method_flag)
         if r[0]:
             self._raise_bad(q, dq, a, acc)
         if self._custom_map:

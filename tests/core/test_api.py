@@ -54,7 +54,7 @@ def test_large_batch_parallel_path_equals_serial():
     big = bounds(q, dq)  # 140k joint states: the multi-threaded kernel
     lo = np.empty_like(q)
     hi = np.empty_like(q)
-    _kernel.bounds_loop(q, dq, bounds._params, 0.1, False, lo, hi)
+    _kernel.bounds_loop(q, dq, bounds._kparams, 0.1, None, lo, hi)
     np.testing.assert_array_equal(big.lower, lo)
     np.testing.assert_array_equal(big.upper, hi)
 
@@ -71,17 +71,13 @@ def test_compiled_kernel_equals_pure_python_reference():
             d = obj.detail(q, dq)
             for i in range(0, 300, 7):
                 for j in range(7):
-                    # The full parameter array and the wrappers' five-row layout agree.
-                    for params in (obj._kparams, obj._params):
-                        if recovery == "paper" and params is obj._params:
-                            continue  # five rows carry no recovery flag (default: safe)
-                        ref = _kernel.py_joint_bounds(
-                            q[i, j], dq[i, j], params, j, 0.1, 10.0, method == "naive", True
-                        )
-                        got = (d.lower[i, j], d.upper[i, j], d.active_lower[i, j],
-                               d.active_upper[i, j], d.viable[i, j], d.conflict[i, j])  # fmt: skip
-                        assert got[:2] == ref[:2]  # bitwise: same definitions, same ops
-                        assert tuple(int(x) for x in got[2:]) == tuple(int(x) for x in ref[2:])
+                    ref = _kernel.py_joint_bounds(
+                        q[i, j], dq[i, j], obj._kparams, j, 0.1, 10.0, method == "naive", True
+                    )
+                    got = (d.lower[i, j], d.upper[i, j], d.active_lower[i, j],
+                           d.active_upper[i, j], d.viable[i, j], d.conflict[i, j])  # fmt: skip
+                    assert got[:2] == ref[:2]  # bitwise: same definitions, same ops
+                    assert tuple(int(x) for x in got[2:]) == tuple(int(x) for x in ref[2:])
 
 
 def test_object_form_equals_functional_and_pickles():

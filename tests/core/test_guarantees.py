@@ -13,6 +13,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from safe_joint_env import JointLimits, _kernel, acc_bounds_detail, is_viable, max_disturbance
+from safe_joint_env.bounds import kernel_params
 from tests.core.cases import LIMIT_CASES
 from tests.oracle import kernel_excess, sample_viable, step, step_excess
 
@@ -122,12 +123,12 @@ def test_checks_can_fail_past_the_admissible_disturbance():
     rng = np.random.default_rng(5)
     w = 15.0  # bypass the validation: call the kernel directly
     q, dq = sample_viable(rng, lim, w, 20_000)
-    params = np.stack([lim.q_min, lim.q_max, lim.dq_max, lim.ddq_max, np.array([w])])
+    params = kernel_params(lim, 0.05, np.array([w]))
     shape = q.shape
     lo, hi = np.empty(shape), np.empty(shape)
     act_lo, act_hi = np.empty(shape, np.int8), np.empty(shape, np.int8)
     viable, conflict = np.empty(shape, bool), np.empty(shape, bool)
-    _kernel.detail_loop(q, dq, params, 0.05, False, lo, hi, act_lo, act_hi, viable, conflict)
+    _kernel.detail_loop(q, dq, params, 0.05, None, lo, hi, act_lo, act_hi, viable, conflict)
     assert viable.all() and conflict.any()
 
 

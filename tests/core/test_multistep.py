@@ -10,6 +10,7 @@ from safe_joint_env import (
     acc_bounds,
     max_disturbance,
 )
+from safe_joint_env.bounds import kernel_params
 from tests.core.cases import BAXTER, FIG2, PANDA, SINGLE
 from tests.oracle import sample_viable, step_excess
 
@@ -23,7 +24,7 @@ CASES = [
 
 def raw_detail(lim, dt, w, q, dq):
     """The kernel without the w_max validation (to probe past the bound)."""
-    params = np.stack([lim.q_min, lim.q_max, lim.dq_max, lim.ddq_max, w])
+    params = kernel_params(lim, dt, np.broadcast_to(np.asarray(w, dtype=float), (lim.n,)))
     sh = q.shape
     out = [
         np.empty(sh),
@@ -33,7 +34,7 @@ def raw_detail(lim, dt, w, q, dq):
         np.empty(sh, bool),
         np.empty(sh, bool),
     ]
-    _kernel.detail_loop(q, dq, params, dt, False, *out)
+    _kernel.detail_loop(q, dq, params, dt, None, *out)
     return out
 
 

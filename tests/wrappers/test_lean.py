@@ -91,9 +91,10 @@ def test_the_action_passed_to_the_env_is_a_fresh_array_every_step():
 def test_the_shield_box_is_the_public_api_box_on_random_states(env_id, projection):
     """The per-env fast path equals AccelerationBounds and the batched kernel, bit for bit.
 
-    (A stale compiled copy of the kernel inside the shield would differ: see row_step.)
+    (A stale compiled copy of the kernel inside the shield would differ.)
     """
-    from safe_joint_env.wrappers._common import row_step, run_shield_kernel
+    from safe_joint_env import _kernel
+    from safe_joint_env.wrappers._common import run_shield_kernel
 
     sh = JointLimitShield(gym.make(env_id), w_max=0.5, projection=projection)
     lim, b = sh.joint_limits, sh.bounds
@@ -108,7 +109,7 @@ def test_the_shield_box_is_the_public_api_box_on_random_states(env_id, projectio
         b, q, dq, a, sh._map.center, sh._map.half, projection == "scale", False
     )
     for i in range(m):
-        r = row_step(q[i], dq[i], a[i], sh._work)
+        r = _kernel.shield_step(q[i], dq[i], a[i], sh._work, sh._method_flag)
         o = sh._out_view.reshape(8, n)
         np.testing.assert_array_equal(o[0], lo[i])
         np.testing.assert_array_equal(o[1], hi[i])
