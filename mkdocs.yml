@@ -16,6 +16,8 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.arithmatex:
       generic: true
+hooks:
+  - docs/hooks.py
 plugins:
   - search
   - mkdocstrings:
@@ -39,4 +41,9 @@ nav:
       - Torch and float32: torch.md
       - Training and evaluation: training.md
       - Reproductions and errata: reproductions.md
-  - API reference: api.md
+  - API reference:
+      - The core: api.md
+      - Wrappers: api-wrappers.md
+      - Torch: api-torch.md
+      - MuJoCo envs: api-envs.md
+      - Command line: cli.md

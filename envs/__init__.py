@@ -6,7 +6,7 @@ Importing this package registers (``max_episode_steps`` set at registration):
 * ``SafeJoint/PlanarReach-v0``: a 3-link planar arm, dt 0.05 s, 100 steps.
 * ``SafeJoint/PandaReach-v0``: the Franka Panda (7 joints), dt 0.05 s, 100 steps.
 
-:class:`ReachEnv` builds the same task from any MJCF/URDF robot.
+`ReachEnv` builds the same task from any MJCF/URDF robot.
 """
 
 from safe_joint_env.errors import ExtraNotInstalled, require_extra
@@ -19,7 +19,7 @@ except ImportError as exc:
         "safe_joint_env.envs (the SafeJoint/* envs, AccelerationControl)", "envs", exc.name
     ) from exc
 
-from safe_joint_env.envs.acceleration_control import (  # noqa: E402
+from safe_joint_env.envs.acceleration_control import (
     AccelerationControl,
     Calibration,
     calibrate,

@@ -8,13 +8,13 @@ that costs about 2 us of interpreter time per substep on top of the physics; com
 about nothing. The C functions come from the ``libmujoco`` shared library that the
 ``mujoco`` package ships, called through ctypes from numba; pointers are passed as
 64-bit integers. Where any piece is missing (no numba, no library, not a 64-bit
-platform, no ``_address`` on the model) :data:`AVAILABLE` is False and the env uses its
+platform, no ``_address`` on the model) `AVAILABLE` is False and the env uses its
 plain Python loop, which computes the same thing.
 
 The C signatures used here (``void f(const mjModel*, mjData*)`` and ``mj_mulM``'s) are
-those of MuJoCo's major version 3 (:data:`SUPPORTED_MAJOR`, the range the package
+those of MuJoCo's major version 3 (`SUPPORTED_MAJOR`, the range the package
 metadata allows: ``mujoco>=3.2,<4``). Any other major version, or a version string that
-cannot be read, disables the compiled loop (:data:`REASON` says why) instead of calling
+cannot be read, disables the compiled loop (`REASON` says why) instead of calling
 a C ABI that may have changed, which could corrupt memory.
 """
 

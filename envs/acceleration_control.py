@@ -1,11 +1,11 @@
 """Joint-acceleration actions for torque-driven Gymnasium MuJoCo envs, by inverse dynamics.
 
-:class:`AccelerationControl` turns a MuJoCo env whose actuators apply joint forces
+`AccelerationControl` turns a MuJoCo env whose actuators apply joint forces
 (Gymnasium's Reacher-v5, Pusher-v5, a user's own arm) into an env with this project's
 contract: the action is a normalised joint acceleration, and ``joint_limits``, ``dt``
-and ``joint_state()`` tell a :class:`~safe_joint_env.JointLimitShield` what it needs.
-:func:`calibrate_w_max` measures the disturbance budget the robust shield then needs;
-:func:`calibrate` returns the whole measurement (budget, errors, torque feasibility).
+and ``joint_state()`` tell a [`JointLimitShield`][safe_joint_env.wrappers.shield.JointLimitShield] what it needs.
+`calibrate_w_max` measures the disturbance budget the robust shield then needs;
+`calibrate` returns the whole measurement (budget, errors, torque feasibility).
 
 The acceleration interface is only as good as the actuators: an acceleration limit is
 real only where the actuators can produce it (Del Prete, RA-L 2018, Sec. on
@@ -269,9 +269,9 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
     measured at the step's end points only (a warning says so).
 
     Contract for the shield (same as this project's envs): ``joint_limits``
-    (:class:`~safe_joint_env.JointLimits`: position limits from the model's joint
+    ([`JointLimits`][safe_joint_env.limits.JointLimits]: position limits from the model's joint
     ranges, unlimited joints infinite; ``dq_max``, ``ddq_max`` from the arguments),
-    ``dt`` (the env's control period, s) and :meth:`joint_state`.
+    ``dt`` (the env's control period, s) and `joint_state`.
 
     ``info`` keys added on every step (arrays of shape (n,), per selected joint, measured
     at every physics substep):
@@ -290,7 +290,7 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ddq_max: Acceleration limits, rad/s^2 (scalar or (n,)): the action scale.
         joints: Joint names, in action order; default: every joint driven by an actuator
             (all actuators must then be force actuators).
-        model_error: Errors of the controller's model (:class:`ModelError` or its
+        model_error: Errors of the controller's model (`ModelError` or its
             fields as a mapping); None: the controller uses an exact copy.
         control: ``"substep"`` or ``"hold"`` (see above).
 
@@ -633,18 +633,18 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
 # ------------------------------------------------------------------ calibration
 @dataclasses.dataclass(frozen=True)
 class Calibration:
-    """What :func:`calibrate` measured (all arrays per joint, shape (n,)).
+    """What `calibrate` measured (all arrays per joint, shape (n,)).
 
     Attributes:
         w_max: The disturbance budget, rad/s^2: ``margin * acc_error_max +
-            integration_term`` (:func:`~safe_joint_env.envs.torque_mode_w_max`).
+            integration_term`` ([`torque_mode_w_max`][safe_joint_env.envs.reach.torque_mode_w_max]).
         acc_error_max: Worst |realised - commanded| acceleration over the calibration
             (every substep, saturated steps included), rad/s^2.
         acc_error_max_unsaturated: The same over steps without torque saturation.
         integration_term: ``(h / dt) * ddq_max`` for Euler-type integrators (their
             position update ``q+ = q + h dq+`` adds ``dt h a / 2`` per step), 0 for RK4
             (exact for a constant acceleration), rad/s^2.
-        max_admissible: :func:`~safe_joint_env.max_disturbance` for these limits and dt.
+        max_admissible: [`max_disturbance`][safe_joint_env.bounds.max_disturbance] for these limits and dt.
         admissible: ``w_max <= max_admissible`` on every joint (the robust shield can be
             built with this budget).
         saturated_steps: Steps with ``torque_saturated`` per joint; ``steps``: all steps.
@@ -754,16 +754,16 @@ def _run_agents(
 def calibrate(
     env: gym.Env, *, steps: int = 4000, seed: int = 0, margin: float = 1.5
 ) -> Calibration:
-    """Measure the disturbance budget of an :class:`AccelerationControl` env (empirical).
+    """Measure the disturbance budget of an `AccelerationControl` env (empirical).
 
     Runs a random agent (uniform actions) and a bang-bang agent (+-1 per joint, each
     flipping with probability 0.1 per step), a quarter of ``steps`` each, behind a
     provisional robust box (``w = max_disturbance / 2``) so that the states are those a
     shield visits; then, if that first budget is admissible, the same two agents behind
     the robust box of that budget (it lets the joints come closer to their limits). The budget is ``margin * (worst acceleration error) +
-    integration term`` (:func:`~safe_joint_env.envs.torque_mode_w_max`; the term is 0
+    integration term`` ([`torque_mode_w_max`][safe_joint_env.envs.reach.torque_mode_w_max]; the term is 0
     for RK4). At every step's start state it also computes the joint force needed for
-    any acceleration in ``[-ddq_max, ddq_max]`` (:meth:`AccelerationControl.force_demand`)
+    any acceleration in ``[-ddq_max, ddq_max]`` (`AccelerationControl.force_demand`)
     and warns when the actuators cannot produce it.
 
     The budget is empirical: it covers the errors seen in the states and with the
@@ -772,7 +772,7 @@ def calibrate(
     env is reset (seeds ``seed, seed + 1, ...``) and left in its last state.
 
     Args:
-        env: An :class:`AccelerationControl` (or a wrapper of one).
+        env: An `AccelerationControl` (or a wrapper of one).
         steps: Total calibration steps (>= 4).
         seed: Seed of the agents and of the env resets.
         margin: Factor on the worst measured error (>= 1).
@@ -865,7 +865,7 @@ def calibrate_w_max(
 ) -> NDArray[np.float64]:
     """Per-joint disturbance budget (rad/s^2) for a robust shield on ``env`` (empirical).
 
-    ``calibrate(env, steps=steps, seed=seed, margin=margin).w_max``: see :func:`calibrate`
+    ``calibrate(env, steps=steps, seed=seed, margin=margin).w_max``: see `calibrate`
     for what is run and measured, the warnings (ddq_max not achievable by the actuators,
     budget above ``max_disturbance``) and the full result.
 

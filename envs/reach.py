@@ -95,7 +95,7 @@ class ReachEnv(MujocoEnv):
     """Reach a target with the end effector by commanding joint accelerations.
 
     The action is the commanded joint acceleration divided by ``ddq_max``:
-    ``action_space = Box(-1, 1, (n,), float32)``. The value given to :meth:`step`
+    ``action_space = Box(-1, 1, (n,), float32)``. The value given to `step`
     is applied as is (no clipping; shields and disturbances are wrappers), so a
     value past +-1 commands more than ``ddq_max``. By default the simulator has no
     end stops: joint limits are not enforced, only measured (see ``info``);
@@ -116,7 +116,7 @@ class ReachEnv(MujocoEnv):
         acceleration mode, and a held action settles at its velocity in ``dq_max /
         ddq_max`` seconds (time constant; ``pd_gains`` are not used).
         In the PD and velocity modes the map from action to acceleration depends on the state: a
-        shield must use :meth:`action_to_acc` and :meth:`acc_to_action` (evaluated at
+        shield must use `action_to_acc` and `acc_to_action` (evaluated at
         the state it reads, before the step) instead of the linear map.
 
     Observation (``observation``):
@@ -127,7 +127,7 @@ class ReachEnv(MujocoEnv):
         ``"raw"`` (``2n + 9``): ``[q, dq, ee, target, target - ee]`` in rad, rad/s, m.
         ``"goal"``: a ``Dict`` with ``observation = [q_n, dq_n, ee, a_prev]`` (``3n + 3``),
         ``achieved_goal = ee`` and ``desired_goal = target`` (3 each, m): the
-        gymnasium-robotics convention; ``compute_reward`` (= :meth:`goal_reward`) is
+        gymnasium-robotics convention; ``compute_reward`` (= `goal_reward`) is
         vectorised for HER.
 
     Dynamics:
@@ -142,7 +142,7 @@ class ReachEnv(MujocoEnv):
     Observation (float64): ``[q (n), dq (n), ee_pos (3), target_pos (3), target - ee (3)]``
     in rad, rad/s and m.
 
-    Reward (:meth:`goal_reward`): ``reward_dist + reward_ctrl + reward_success``.
+    Reward (`goal_reward`): ``reward_dist + reward_ctrl + reward_success``.
     ``reward_type="dense"``: ``reward_dist = -||target - ee||`` (m) and
     ``reward_success = success_bonus`` when the distance is below ``success_threshold``;
     ``"sparse"`` (panda-gym's sparse reward): ``reward_dist = -1`` unless successful,
@@ -188,8 +188,8 @@ class ReachEnv(MujocoEnv):
     never passes the reset off as a normal step: with ``on_unstable="terminate"`` the
     step returns ``terminated=True`` with ``info["physics_unstable"] = True`` and NaN
     extremes (a monitor counts them as a violation), and stepping again before
-    :meth:`reset` raises ``gymnasium.error.ResetNeeded``; with ``"raise"`` the step
-    raises :class:`PhysicsUnstableError`. In kinematic mode a step whose end state
+    `reset` raises ``gymnasium.error.ResetNeeded``; with ``"raise"`` the step
+    raises `PhysicsUnstableError`. In kinematic mode a step whose end state
     overflows to Inf is flagged the same way. Torque mode refuses ``|action|`` above
     ``action_limit`` (``ValueError``): such accelerations are not a control command
     and are what drives MuJoCo into the instability reset.
@@ -471,7 +471,7 @@ class ReachEnv(MujocoEnv):
     def joint_state_views(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """Live read-only views ``(q, dq)`` into MjData, or None if the joints are not contiguous.
 
-        Unlike :meth:`joint_state` they are not copies: they follow the simulation.
+        Unlike `joint_state` they are not copies: they follow the simulation.
         Batched readers (the vector shield) use them to avoid per-step allocations.
         """
         cache = self._view_cache  # only ever set past the checks below
@@ -524,7 +524,7 @@ class ReachEnv(MujocoEnv):
         return x
 
     def _check_reset_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
-        """Validated copies of the ``reset`` options (see :meth:`reset`)."""
+        """Validated copies of the ``reset`` options (see `reset`)."""
         if options is None:
             return {}
         if not isinstance(options, Mapping):
@@ -657,7 +657,7 @@ class ReachEnv(MujocoEnv):
         Raises:
             ValueError: an unknown option key; an option that is not of shape (n,) or
                 not finite; ``target_q`` outside the position limits; in torque mode
-                ``|q0|`` or ``|dq0|`` above :data:`TORQUE_STATE_MAX`. The message names
+                ``|q0|`` or ``|dq0|`` above `TORQUE_STATE_MAX`. The message names
                 the option, the joint and the value. ``q0`` and ``dq0`` may lie outside
                 the limits (states to recover from).
         """
@@ -760,9 +760,9 @@ class ReachEnv(MujocoEnv):
         return (x - self._acc_offset(q, dq)) / self._pd_slope
 
     def action_to_acc(self, action: ArrayLike) -> NDArray[np.float64]:
-        """:meth:`action_to_acc_at` at the current state (a shield's ``action_to_acc``).
+        """`action_to_acc_at` at the current state (a shield's ``action_to_acc``).
 
-        A per-env shield passes this and :meth:`acc_to_action` as its custom maps; both
+        A per-env shield passes this and `acc_to_action` as its custom maps; both
         are evaluated at the state of the step about to be taken.
         """
         if self._direct_map:  # acceleration mode: the state is not read
@@ -770,7 +770,7 @@ class ReachEnv(MujocoEnv):
         return self.action_to_acc_at(action, self.data.qpos[self._qi], self.data.qvel[self._vi])
 
     def acc_to_action(self, acc: ArrayLike) -> NDArray[np.float64]:
-        """:meth:`acc_to_action_at` at the current state (a shield's ``acc_to_action``)."""
+        """`acc_to_action_at` at the current state (a shield's ``acc_to_action``)."""
         return self.acc_to_action_at(acc, self.data.qpos[self._qi], self.data.qvel[self._vi])
 
     def _check_action(
@@ -987,7 +987,7 @@ class ReachEnv(MujocoEnv):
         self, acc_full: NDArray[np.float64], lo: NDArray, hi: NDArray, vmax: NDArray, err: NDArray,
         vprev: NDArray,
     ) -> None:  # fmt: skip
-        """The substep loop of :meth:`_step_torque` in Python (the compiled loop's reference).
+        """The substep loop of `_step_torque` in Python (the compiled loop's reference).
 
         Updates the extremes in place like ``envs._substeps``: position range, peak
         speed and the largest realised-minus-commanded acceleration (Euler: the velocity
@@ -1169,7 +1169,7 @@ def _distance(a: ArrayLike, b: ArrayLike) -> Any:
     """Euclidean distance over the last axis, m: one rounding for single and batched goals.
 
     ``np.linalg.norm`` rounds a lone vector (a BLAS dot product) differently from the rows
-    of a batch (a reduction); the step reward must equal :meth:`ReachEnv.goal_reward`
+    of a batch (a reduction); the step reward must equal `ReachEnv.goal_reward`
     bitwise (SB3's goal-env check), so both use this explicit, ordered sum of squares.
     """
     diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)

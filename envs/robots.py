@@ -27,7 +27,7 @@ class SingleJointEnv(ReachEnv):
     """The paper's single joint (Sec. IV-A): q in [-2, 2] rad, 5 rad/s, 10 rad/s^2, dt 0.1 s.
 
     The joint swings a 0.5 m link about the vertical axis; the target is the tip
-    position of a random joint angle. Keyword arguments go to :class:`ReachEnv`.
+    position of a random joint angle. Keyword arguments go to `ReachEnv`.
     """
 
     def __init__(self, **kwargs: Any) -> None:

@@ -2,13 +2,13 @@
 
 Every function here is written only with arithmetic, comparisons, ``&``/``|`` on
 booleans and six elementwise operations that are *not* defined in this module but
-bound per backend by :func:`instantiate`:
+bound per backend by `instantiate`:
 
 ``minimum(a, b)``, ``maximum(a, b)``, ``sqrt(a)``, ``where(c, a, b)``, ``lnot(c)``,
 ``fabs(a)``.
 
 There is no ``if`` on a value, so the same definitions run on Python/numba scalars
-(the compiled kernel of :mod:`safe_joint_env._kernel`), on numpy arrays and on torch
+(the compiled kernel of `safe_joint_env._kernel`), on numpy arrays and on torch
 tensors (a future backend binds ``torch.minimum``, ``torch.where``, ...). Both
 branches of a ``where`` are evaluated, so every operand is kept finite or harmlessly
 infinite where it is not selected (no 0/0: guarded denominators).
@@ -17,7 +17,7 @@ Equation and algorithm numbers refer to Zanolli & Del Prete, IROS 2023, with the
 corrections of ``/docs/core.md`` ("Errata"); the recovery box and the slacks are
 ours and derived in ``docs/core.md``.
 
-Per-joint parameters (rows of ``params`` in the kernel, see :data:`PARAM_ROWS`):
+Per-joint parameters (rows of ``params`` in the kernel, see `PARAM_ROWS`):
 ``q_min, q_max`` (rad, may be infinite), ``dq_max`` (rad/s), ``ddq_max`` (rad/s^2),
 ``w`` (the disturbance bound ``w_max``), ``brake = ddq_max - w`` (exact: Sterbenz for
 ``w >= ddq_max / 2``, else rounded once), ``eps_q`` (position slack, rad),
@@ -47,7 +47,7 @@ ACCELERATION = 3
 RECOVERY = 4
 
 #: Relative size of the kernel slack ``eps_q`` (64 units of roundoff) with respect to
-#: the magnitudes that enter the rounding of a step (see :func:`derived_params`).
+#: the magnitudes that enter the rounding of a step (see `derived_params`).
 KERNEL_SLACK = 2.0**-46
 #: Rounding allowance per step of a braking arc, as a share of ``KERNEL_SLACK * S``:
 #: one float step (Eq. 4) moves the state's stop point by at most ~2^-50 S (two
@@ -64,7 +64,7 @@ TEST_SHARE = 0.875
 
 #: Rows of the per-joint parameter array (P, n) the kernel reads. The first five rows
 #: (limits and ``w``) are the inputs; the others follow from them by
-#: :func:`derived_params` (the kernel derives them itself when given only five rows).
+#: `derived_params` (the kernel derives them itself when given only five rows).
 P_QMIN, P_QMAX, P_DQMAX, P_DDQMAX, P_W, P_BRAKE, P_EPSQ, P_EPSV2, P_EPSV, P_PAPER, P_CTOL = range(
     11
 )
@@ -175,7 +175,7 @@ def upper_side(q, dq, q_max, dq_max, ddq_max, w, brake, dt, inv_dt, stop, with_c
 
 
 def lower_side(q, dq, q_min, dq_max, ddq_max, w, brake, dt, inv_dt, stop, with_codes):
-    """Mirror of :func:`upper_side`: lower bound from the lower-side constraints.
+    """Mirror of `upper_side`: lower bound from the lower-side constraints.
 
     The lower limit is ``min(q_min, q)``. Alg. 2's lower root, cancellation-free:
     ``b^2 - 4 dt^2 c = dt^2 brake (brake dt^2 + 8 (q - q_min) + 4 dt dq)`` and
@@ -236,7 +236,7 @@ def viability_box(q, dq, q_min, q_max, dq_max, ddq_max, w, brake, eps_q, eps_v2,
 def naive_box(q, dq, q_min, q_max, dq_max, ddq_max, w, dt, inv_dt, with_codes):
     """Eq. (2), each term tightened by ``w``, clipped into +-ddq_max.
 
-    The sides may cross (see :func:`collapse`). Returns ``(lo, hi, code_lo, code_hi)``.
+    The sides may cross (see `collapse`). Returns ``(lo, hi, code_lo, code_hi)``.
     """
     vel_lo = (-dq_max - dq) * inv_dt + w
     vel_hi = (dq_max - dq) * inv_dt - w

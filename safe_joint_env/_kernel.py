@@ -1,11 +1,11 @@
 """Per-joint loops of the acceleration bounds (numba-compiled when numba is installed).
 
-The per-joint math lives in :mod:`safe_joint_env._formulas` as backend-generic,
+The per-joint math lives in `safe_joint_env._formulas` as backend-generic,
 branch-free definitions; this module binds them to scalar operations and wraps them
 in loops over ``(m, n)`` state arrays. The same source runs compiled by numba (the
 fast path) and as plain Python when numba is missing. Nothing here validates input;
-:mod:`safe_joint_env.bounds` does that once and builds the parameter array
-``params`` (:data:`PARAM_ROWS`, n) whose rows are listed in :mod:`._formulas`.
+[`safe_joint_env.bounds`][safe_joint_env.bounds] does that once and builds the parameter array
+``params`` (`PARAM_ROWS`, n) whose rows are listed in `_formulas`.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def joint_bounds(q, dq, params, j, dt, inv_dt, naive, with_codes):
     """Acceleration box of joint ``j`` at state ``(q, dq)``.
 
     ``params`` is the full (``PARAM_ROWS``, n) array of
-    :func:`safe_joint_env.bounds.kernel_params`. Returns ``(lower, upper, active_lower,
+    [`safe_joint_env.bounds.kernel_params`][safe_joint_env.bounds.kernel_params]. Returns ``(lower, upper, active_lower,
     active_upper, viable, conflict)``: the box in rad/s^2 (always ``-ddq_max <= lower <=
     upper <= ddq_max``), the codes of the constraints that set each side, membership of
     the robust kernel (Eq. 11 with the slacks of ``params``) and whether, for a viable
@@ -95,7 +95,7 @@ def bounds_loop(q, dq, params, dt, naive, lo, hi):
     """Fill ``lo``/``hi`` (m, n) for states ``q``/``dq`` (m, n); count non-finite inputs.
 
     ``params`` (PARAM_ROWS, n) stacks the per-joint limits, disturbance bound,
-    slacks and flags (rows ``P_*`` of :mod:`._formulas`; one array keeps the compiled
+    slacks and flags (rows ``P_*`` of `_formulas`; one array keeps the compiled
     call cheap to dispatch).
     """
     m, n = q.shape
@@ -117,7 +117,7 @@ def bounds_loop(q, dq, params, dt, naive, lo, hi):
 
 
 def detail_loop(q, dq, params, dt, naive, lo, hi, act_lo, act_hi, viable, conflict):
-    """Like :func:`bounds_loop`, also filling the active codes and the flags."""
+    """Like `bounds_loop`, also filling the active codes and the flags."""
     m, n = q.shape
     inv_dt = 1.0 / dt
     bad = 0
@@ -238,7 +238,7 @@ FLAG_ROWS = 4
 def shield_row(
     q, dq, action, params, dt, inv_dt, naive, center, half, scale, brake_invalid, out, i
 ):
-    """The shield for one state ``q``, ``dq`` and action (n,): see :func:`shield_loop`.
+    """The shield for one state ``q``, ``dq`` and action (n,): see `shield_loop`.
 
     Writes column block ``out[:, i, :]``. Returns ``(bad_states, invalid, correction,
     intervened, viable)``: the count of non-finite ``q``/``dq`` entries, whether the
@@ -306,9 +306,9 @@ WORK_SCALARS = 4
 
 
 def shield_step(q, dq, action, work, naive):
-    """:func:`shield_row` for one state (n,) with everything else in ``work`` (see WORK_CFG).
+    """`shield_row` for one state (n,) with everything else in ``work`` (see WORK_CFG).
 
-    ``naive`` is :func:`method_flag` of the method. Returns ``(bad, correction,
+    ``naive`` is `method_flag` of the method. Returns ``(bad, correction,
     intervened, viable, recovery, invalid)``: ``bad`` counts the non-finite states, plus
     one for a non-finite action that is not braked (nonzero: the caller raises);
     ``recovery`` is ``not (viable or naive)``. The kernel's ``out`` rows go to ``work``.
@@ -341,7 +341,7 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
     ``||applied / ddq_max - u||`` (finite for any finite action). A row with a
     non-finite action gets the box's strongest deceleration (``lower`` when moving
     up, ``upper`` when moving down) when ``brake_invalid``; otherwise it is counted.
-    Each row is :func:`shield_row` (as in :func:`shield_step`, the per-env shield's call).
+    Each row is `shield_row` (as in `shield_step`, the per-env shield's call).
 
     Writes ``out[OUT_*]`` (m, n) and ``flags[FLAG_*]`` (m,): correction
     ``||(applied - proposed) / ddq_max||``, intervened, all joints viable, invalid.
@@ -449,11 +449,11 @@ def _source_digest() -> str:
 
 
 def _keyed(fn: types.FunctionType, name: str | None = None) -> types.FunctionType:
-    """A copy of ``fn`` whose name carries :func:`_source_digest`.
+    """A copy of ``fn`` whose name carries `_source_digest`.
 
     numba's on-disk cache is keyed by the function's file, name and line and checked
     against that file's time stamp only: code inlined from another module
-    (:mod:`._formulas`) does not invalidate it, so a changed formula could be served
+    (`_formulas`) does not invalidate it, so a changed formula could be served
     from a stale cache. Naming the cached loops by the digest of both sources makes any
     change of either a cache miss. (A distinct name also keeps the serial and parallel
     compilations of the same loop apart.)
@@ -487,7 +487,7 @@ class Tiered:
     """A cached numba loop whose first calls run the same source in plain Python.
 
     Calls run the plain-Python version (``python``, this module's code bound to the
-    scalar formulas) while they add up to at most :data:`WARM_STATES` joint states
+    scalar formulas) while they add up to at most `WARM_STATES` joint states
     (``args[0].size``); the first call past that compiles the loop with numba, or loads
     it from numba's disk cache, and it serves every later call. A first call with an
     empty cache thus answers in milliseconds instead of waiting seconds for the

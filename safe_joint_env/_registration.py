@@ -1,9 +1,9 @@
 """Registration of the ``SafeJoint/*`` environment ids (no MuJoCo import here).
 
-``import safe_joint_env`` calls :func:`register_envs`, so Gymnasium's module prefix works
+``import safe_joint_env`` calls `register_envs`, so Gymnasium's module prefix works
 without an import line: ``gym.make("safe_joint_env:SafeJoint/PandaReach-v0")``. Gymnasium 1.x
 no longer loads plugins from the ``gymnasium.envs`` entry-point group (it was removed in 1.0);
-the package still declares :func:`register_envs` there for tools that read the group. The
+the package still declares `register_envs` there for tools that read the group. The
 entry points are strings: MuJoCo is imported only when an env is made.
 """
 

@@ -1,7 +1,7 @@
 """Robust joint acceleration bounds (Zanolli & Del Prete, IROS 2023).
 
 The public functions validate their input and call the per-joint kernel of
-:mod:`safe_joint_env._kernel` (numba-compiled when numba is installed), which is
+`safe_joint_env._kernel` (numba-compiled when numba is installed), which is
 the single implementation of every formula.
 """
 
@@ -39,7 +39,7 @@ BOUNDS: tuple[str, ...] = ("paper", "multistep")
 Recovery = Literal["safe", "paper"]
 RECOVERIES: tuple[str, ...] = ("safe", "paper")
 
-#: Tolerance when comparing ``w_max`` with :func:`max_disturbance`, relative to the
+#: Tolerance when comparing ``w_max`` with `max_disturbance`, relative to the
 #: braking capability ``ddq_max - max_disturbance`` (not to ``ddq_max``: near alpha = 1
 #: one ulp of ddq_max is a large part of what is left for braking). 16 units of
 #: roundoff: ``ddq_max / 3`` and ``ddq_max * (1 / 3)`` both pass.
@@ -56,7 +56,7 @@ _PARALLEL_MIN = 65_536
 
 
 class Constraint(enum.IntEnum):
-    """Which constraint sets a side of the acceleration box (see :class:`BoundsDetail`)."""
+    """Which constraint sets a side of the acceleration box (see `BoundsDetail`)."""
 
     POSITION = _kernel.POSITION  #: position limit over the whole step, Alg. 1 / Eq. (27)
     VELOCITY = _kernel.VELOCITY  #: velocity limit at the step's end, Eq. (32)
@@ -68,7 +68,7 @@ class Constraint(enum.IntEnum):
 class AccBounds(NamedTuple):
     """Box of admissible commanded accelerations, rad/s^2, same shape as the state.
 
-    Always ``lower <= upper`` elementwise (see :class:`BoundsDetail` for conflicts).
+    Always ``lower <= upper`` elementwise (see `BoundsDetail` for conflicts).
     """
 
     lower: NDArray[np.float64]
@@ -85,8 +85,8 @@ class BoundsDetail(NamedTuple):
     Attributes:
         lower: Lower bound, rad/s^2.
         upper: Upper bound, rad/s^2.
-        active_lower: :class:`Constraint` code (int8) of the constraint setting ``lower``.
-        active_upper: :class:`Constraint` code (int8) of the constraint setting ``upper``.
+        active_lower: `Constraint` code (int8) of the constraint setting ``lower``.
+        active_upper: `Constraint` code (int8) of the constraint setting ``upper``.
         viable: The state is in the robust viability kernel (Eq. 11, with the slack
             ``eps_q`` of docs/guarantees.md). For ``method="viability"``, ``~viable``
             means the recovery box was used (``recovery="safe"`` or Alg. 4).
@@ -156,7 +156,7 @@ def max_disturbance(
     rounded down, so it never exceeds the exact bound, not even by an ulp.
 
     Up to the bound the discrete-time robust kernel equals the continuous-time one,
-    so every state of :func:`is_viable` has a non-empty box. A negative value means
+    so every state of `is_viable` has a non-empty box. A negative value means
     that even the nominal method (``w_max = 0``) has no guarantee: the range or the
     velocity limit is too small for this ``dt``.
 
@@ -265,7 +265,7 @@ def kernel_params(
     """The kernel's per-joint parameter array, shape (``_kernel.PARAM_ROWS``, n), read-only.
 
     Rows (``_formulas.P_*``): the limits, ``w``, then what
-    :func:`safe_joint_env._formulas.derived_params` derives from them (braking
+    `safe_joint_env._formulas.derived_params` derives from them (braking
     capability, slacks, conflict tolerance; ``dt=None`` leaves out the step terms of
     the slack) and the recovery flag (1.0 for Alg. 4 verbatim).
     """
@@ -369,7 +369,7 @@ class AccelerationBounds:
             method of Del Prete (RA-L 2018).
         method: ``"viability"`` (the paper's method) or ``"naive"`` (Eq. 2; a
             positive ``w_max`` tightens its terms by ``w_max``).
-        bound: Which :func:`max_disturbance` limits ``w_max``: ``"paper"`` (Eq. 25) or
+        bound: Which `max_disturbance` limits ``w_max``: ``"paper"`` (Eq. 25) or
             ``"multistep"`` (the larger bound without the 1/3 assumption).
         recovery: The box outside the kernel. ``"safe"`` (default, ours,
             docs/core.md): the command that heads back to the kernel fastest without
@@ -466,7 +466,7 @@ class AccelerationBounds:
 
     @property
     def bound(self) -> str:
-        """``"paper"`` or ``"multistep"``: which :func:`max_disturbance` caps ``w_max``."""
+        """``"paper"`` or ``"multistep"``: which `max_disturbance` caps ``w_max``."""
         return self._bound
 
     @property
@@ -523,7 +523,7 @@ class AccelerationBounds:
     def detail(self, q: ArrayLike, dq: ArrayLike) -> BoundsDetail:
         """The box plus the active constraint per side and the kernel flags.
 
-        Same arguments and errors as :meth:`__call__`; see :class:`BoundsDetail`.
+        Same arguments and errors as `__call__`; see `BoundsDetail`.
         """
         n = self._limits.n
         q2, dq2, shape = _as_state(q, dq, n)
@@ -550,10 +550,10 @@ class AccelerationBounds:
         return BoundsDetail(*(a.reshape(shape) for a in (lo, hi, act_lo, act_hi, viable, conflict)))
 
     def is_viable(self, q: ArrayLike, dq: ArrayLike) -> NDArray[np.bool_]:
-        """Membership of the robust kernel for this object's ``w_max`` (see :func:`is_viable`).
+        """Membership of the robust kernel for this object's ``w_max`` (see `is_viable`).
 
         Raises:
-            StateError: wrong shape or non-finite entry (as :func:`is_viable`).
+            StateError: wrong shape or non-finite entry (as `is_viable`).
             TypeError: ``q``/``dq`` not real.
         """
         n = self._limits.n
@@ -611,7 +611,7 @@ def _get(
     bound: str = "paper",
     recovery: str = "safe",
 ) -> AccelerationBounds:
-    """An :class:`AccelerationBounds` for these arguments, reused across calls."""
+    """An `AccelerationBounds` for these arguments, reused across calls."""
     key_w = _w_key(w_max)
 
     def build() -> AccelerationBounds:
@@ -647,7 +647,7 @@ def acc_bounds(
 ) -> AccBounds:
     """Box of commanded joint accelerations that keeps the joints safe (Alg. 3-4).
 
-    Functional form of :class:`AccelerationBounds` (which it builds once per
+    Functional form of `AccelerationBounds` (which it builds once per
     distinct ``(limits, dt, w_max, method)`` and reuses).
 
     Args:
@@ -656,11 +656,11 @@ def acc_bounds(
         limits: Joint limits of n joints.
         dt: Control period, s.
         w_max: Disturbance bound, rad/s^2, scalar or (n,), at most
-            :func:`max_disturbance`. ``0`` is the nominal method.
+            `max_disturbance`. ``0`` is the nominal method.
         method: ``"viability"`` (Alg. 3 + Alg. 4) or ``"naive"`` (Eq. 2).
-        bound: ``"paper"`` or ``"multistep"``: which :func:`max_disturbance` caps ``w_max``.
+        bound: ``"paper"`` or ``"multistep"``: which `max_disturbance` caps ``w_max``.
         recovery: ``"safe"`` (default) or ``"paper"`` (Alg. 4 verbatim) outside the
-            kernel; see :class:`AccelerationBounds`.
+            kernel; see `AccelerationBounds`.
 
     Returns:
         ``AccBounds(lower, upper)`` of the state's shape, rad/s^2.
@@ -690,7 +690,7 @@ def acc_bounds_detail(
     bound: DisturbanceBound = "paper",
     recovery: Recovery = "safe",
 ) -> BoundsDetail:
-    """Like :func:`acc_bounds`, plus the active constraint of each side and the flags.
+    """Like `acc_bounds`, plus the active constraint of each side and the flags.
 
     Example:
         >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
@@ -754,7 +754,7 @@ _PARAMS_CACHE: dict[tuple[object, ...], NDArray[np.float64]] = {}
 def _viable_params(
     limits: JointLimits, dt: float | None, w: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """:func:`kernel_params` for validated arguments, reused across :func:`is_viable` calls.
+    """`kernel_params` for validated arguments, reused across `is_viable` calls.
 
     (Deriving them costs more than testing a state; an env tests its initial state at
     every reset.) The cached array is only read by the kernel.

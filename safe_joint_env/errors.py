@@ -1,7 +1,7 @@
 """Exception hierarchy of safe_joint_env.
 
-Every error raised for bad input is a :class:`ValueError` subclass (or a plain
-:class:`TypeError` for wrong types), so ``except ValueError`` keeps working for
+Every error raised for bad input is a `ValueError` subclass (or a plain
+`TypeError` for wrong types), so ``except ValueError`` keeps working for
 callers who do not care about the finer classes.
 """
 
@@ -76,7 +76,7 @@ def missing_module(extra: str) -> str | None:
 
 
 def require_extra(what: str, extra: str) -> None:
-    """Raise :class:`ExtraNotInstalled` when a module of ``extra`` is missing."""
+    """Raise `ExtraNotInstalled` when a module of ``extra`` is missing."""
     module = missing_module(extra)
     if module is not None:
         raise ExtraNotInstalled(what, extra, module)

@@ -75,7 +75,7 @@ def integrate(
             that argument and its joint named), or shapes that do not broadcast.
         SafeJointError: (a ``ValueError``, StateError's parent) ``dt`` not finite and > 0.
 
-    :func:`step_extremes` and :func:`zoh_step` check the same.
+    `step_extremes` and `zoh_step` check the same.
 
     Example:
         >>> q1, dq1 = integrate([0.0], [1.0], [2.0], 0.5)
@@ -104,6 +104,6 @@ def step_extremes(q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float) -> Ste
 def zoh_step(
     q: ArrayLike, dq: ArrayLike, acc: ArrayLike, dt: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], StepExtremes]:
-    """:func:`integrate` and :func:`step_extremes` in one pass: ``(q_next, dq_next, extremes)``."""
+    """`integrate` and `step_extremes` in one pass: ``(q_next, dq_next, extremes)``."""
     q1, dq1, lo, hi, vmax = _zoh(q, dq, acc, dt)
     return q1, dq1, StepExtremes(lo, hi, vmax)

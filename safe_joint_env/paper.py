@@ -2,7 +2,7 @@
 
 Both tests hold the commanded acceleration and the disturbance constant over each
 control step (Eq. 4) and measure violations in continuous time with
-:func:`safe_joint_env.kinematics.zoh_step`.
+[`safe_joint_env.kinematics.zoh_step`][safe_joint_env.kinematics.zoh_step].
 """
 
 from __future__ import annotations

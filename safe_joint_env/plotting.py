@@ -1,7 +1,7 @@
 """Plots of one joint's robust viability kernel and bound regions (matplotlib, optional).
 
 ``pip install matplotlib`` (the ``train`` extra has it). Everything here works on one
-joint of a :class:`JointLimits`; the numbers come from the library's own functions.
+joint of a `JointLimits`; the numbers come from the library's own functions.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ __all__ = [
 
 #: One colour per shield setting, the same in every figure of the project (mostly the
 #: colour-blind-safe Okabe-Ito palette). Unknown names get a fixed colour from
-#: :func:`shield_color`; a new setting gets its entry here.
+#: `shield_color`; a new setting gets its entry here.
 SHIELD_COLORS: dict[str, str] = {
     "none": "#D55E00",  # vermillion: unshielded
     "naive": "#E69F00",  # orange
@@ -52,7 +52,7 @@ _REGION_OF = {
 
 
 def shield_color(name: str) -> str:
-    """The colour of a shield setting: :data:`SHIELD_COLORS`, else a fixed one per name.
+    """The colour of a shield setting: `SHIELD_COLORS`, else a fixed one per name.
 
     The fallback depends on the name only (a CRC of it), never on plotting order, so a
     new setting keeps its colour across figures until it gets an entry of its own.
@@ -75,7 +75,7 @@ def bar_chart(
     title: str = "",
     fmt: str = ".2f",
 ) -> Any:
-    """Bars of one metric per shield setting, each in its :func:`shield_color`.
+    """Bars of one metric per shield setting, each in its `shield_color`.
 
     Error bars are ``+-std`` (NaN std, e.g. one seed: none), clipped to ``[0, 1]`` when
     ``fraction``. Every bar is labelled with its value, so a zero bar is visible; x tick
@@ -150,7 +150,7 @@ def region_map(
     """Fig. 2: the (q, dq) plane split by which upper bound dominates.
 
     Returns ``(q, dq, region)`` on a grid covering 1.2x the feasible box; ``region``
-    indexes :data:`REGION_NAMES` (0 outside the feasible set, 1 feasible but not
+    indexes `REGION_NAMES` (0 outside the feasible set, 1 feasible but not
     viable, 2-5 the dominating upper bound: position, velocity, acceleration, viability).
     """
     lim = _one(limits, joint)
@@ -194,7 +194,7 @@ def plot_regions(
     ax: Any = None,
     resolution: int = 300,
 ) -> Any:
-    """Fig. 2: regions of the (q, dq) plane by dominating upper bound (see :func:`region_map`)."""
+    """Fig. 2: regions of the (q, dq) plane by dominating upper bound (see `region_map`)."""
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
@@ -220,7 +220,7 @@ def plot_rollout(
 ) -> Any:
     """Position and velocity (and optionally acceleration) of one joint against time, limits drawn.
 
-    ``rollout`` is a :class:`safe_joint_env.paper.Rollout`. The position band shows the
+    ``rollout`` is a `safe_joint_env.paper.Rollout`. The position band shows the
     continuous-time range within each step, so violations between steps are visible.
     """
     import matplotlib.pyplot as plt

@@ -1,7 +1,7 @@
 """Stable-Baselines3 training and evaluation with and without the shield.
 
 ``safe-joint-env train|evaluate|compare|reproduce`` (or ``python -m safe_joint_env.train``);
-see the README's "Training" section. :func:`main` checks the optional extras a command
+see the README's "Training" section. `main` checks the optional extras a command
 needs before it imports them.
 """
 

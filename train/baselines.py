@@ -13,7 +13,7 @@ Unshielded agents are usually made "safe" by shaping the reward. Two standard fo
   ``(A_r - lambda A_c) / (1 + lambda)``; with ``normalize=True`` the wrapper's reward is
   ``(r - lambda c) / (1 + lambda)``, the same combination at the reward level.
 
-Use (the wrapper goes outside :class:`~safe_joint_env.JointLimitMonitor`, whose
+Use (the wrapper goes outside [`JointLimitMonitor`][safe_joint_env.wrappers.monitor.JointLimitMonitor], whose
 ``info["cost"]`` and per-joint excesses it reads)::
 
     env = CostPenalty(JointLimitMonitor(gym.make("SafeJoint/PlanarReach-v0")), weight=1.0)
@@ -30,6 +30,8 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 from stable_baselines3.common.callbacks import BaseCallback
+
+from safe_joint_env.wrappers._common import GoalEnvForwarding
 
 __all__ = [
     "BASELINES",
@@ -54,7 +56,7 @@ def step_cost(info: Mapping[str, Any], kind: CostKind, ddq_max: ArrayLike | None
     """The cost of one step from the monitor's ``info``.
 
     Args:
-        info: A step's ``info`` after :class:`~safe_joint_env.JointLimitMonitor`.
+        info: A step's ``info`` after [`JointLimitMonitor`][safe_joint_env.wrappers.monitor.JointLimitMonitor].
         kind: ``"indicator"``: ``info["cost"]`` (1 if any limit was exceeded, the
             Safety-Gymnasium convention); ``"excess"``: the summed excesses, Isaac Lab
             style: ``sum(violation_position)`` (rad) ``+ sum(violation_velocity)`` (rad/s)
@@ -78,7 +80,7 @@ def step_cost(info: Mapping[str, Any], kind: CostKind, ddq_max: ArrayLike | None
     return total
 
 
-class CostPenalty(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class CostPenalty(gym.Wrapper, gym.utils.RecordConstructorArgs, GoalEnvForwarding):
     """Subtract ``weight * cost`` from the reward (the ``penalty`` and ``lagrangian`` baselines).
 
     The agent's action is passed on unchanged: this is no shield. ``info`` gets
@@ -87,9 +89,9 @@ class CostPenalty(gym.Wrapper, gym.utils.RecordConstructorArgs):
     at an episode's last step ``episode_penalty_cost`` (the summed cost).
 
     Args:
-        env: An env wrapped in :class:`~safe_joint_env.JointLimitMonitor`.
+        env: An env wrapped in [`JointLimitMonitor`][safe_joint_env.wrappers.monitor.JointLimitMonitor].
         weight: Penalty weight (>= 0); the Lagrangian callback sets it.
-        cost: ``"indicator"`` or ``"excess"`` (see :func:`step_cost`).
+        cost: ``"indicator"`` or ``"excess"`` (see `step_cost`).
         normalize: Divide the penalised reward by ``1 + weight`` (OmniSafe's combination).
 
     Raises:
@@ -119,7 +121,7 @@ class CostPenalty(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._episode_cost = 0.0
 
     def set_penalty_weight(self, weight: float) -> None:
-        """Set the weight (>= 0, finite); called by :class:`LagrangianCallback`."""
+        """Set the weight (>= 0, finite); called by `LagrangianCallback`."""
         w = float(weight)
         if not (np.isfinite(w) and w >= 0):
             raise ValueError(f"Expected the penalty weight to be finite and >= 0, got {weight}")
@@ -154,7 +156,7 @@ class LagrangianCallback(BaseCallback):
     After each rollout in which episodes finished, with ``J_c`` their mean
     ``episode_penalty_cost``: one optimiser step on ``-lambda (J_c - cost_limit)``, then
     ``lambda`` clipped to ``[0, upper_bound]``, and every env's
-    :class:`CostPenalty` weight set to ``lambda`` (through ``env_method``). Logs
+    `CostPenalty` weight set to ``lambda`` (through ``env_method``). Logs
     ``lagrangian/lambda`` and ``lagrangian/episode_cost``.
 
     Args:
@@ -247,10 +249,10 @@ def baseline_env_kwargs(baseline: str) -> dict[str, Any]:
 def wrap_baseline(env: gym.Env, baseline: str, *, weight: float | None = None) -> gym.Env:
     """Add the reward-side wrapper of ``baseline`` around a monitored env (identity for ``endstops``).
 
-    ``penalty``: :class:`CostPenalty` with the summed-excess cost and ``weight`` (default
-    1.0). ``lagrangian``: :class:`CostPenalty` with the indicator cost (violating steps,
+    ``penalty``: `CostPenalty` with the summed-excess cost and ``weight`` (default
+    1.0). ``lagrangian``: `CostPenalty` with the indicator cost (violating steps,
     as OmniSafe's episode cost), ``normalize=True`` and the initial weight 0.001 (the
-    callback of :func:`baseline_callback` adapts it).
+    callback of `baseline_callback` adapts it).
     """
     _check(baseline)
     if baseline == "penalty":
@@ -263,7 +265,7 @@ def wrap_baseline(env: gym.Env, baseline: str, *, weight: float | None = None) -
 
 
 def baseline_callback(baseline: str, **kwargs: Any) -> BaseCallback | None:
-    """The training callback of ``baseline``: a :class:`LagrangianCallback` or None."""
+    """The training callback of ``baseline``: a `LagrangianCallback` or None."""
     _check(baseline)
     return LagrangianCallback(**kwargs) if baseline == "lagrangian" else None
 

@@ -31,6 +31,7 @@ from safe_joint_env.train.config import (
     check_env_id,
     check_intervention_penalty,
     check_output_path,
+    default_policy,
     parse_overrides,
 )
 
@@ -156,9 +157,16 @@ def build_parser() -> argparse.ArgumentParser:
     _env_args(t)
     _setting_args(t)
     t.add_argument("--seed", type=int, default=0, help="seed of the run")
-    t.add_argument(
-        "--timesteps", type=int, default=None, help="env steps (default: the YAML's n_timesteps)"
-    )
+    t.add_argument("-n", "--n-timesteps", "--timesteps", dest="timesteps", type=int, default=None,
+                   help="env steps (default: the YAML's n_timesteps)")  # fmt: skip
+    t.add_argument("--device", default="cpu", help="torch device: auto, cpu, cuda or cuda:N")
+    t.add_argument("--eval-freq", type=int, default=-1,
+                   help="also evaluate every N env steps during training, --eval-episodes "
+                   "episodes each (SB3's EvalCallback: evaluations.npz, best_model.zip; -1: off)")  # fmt: skip
+    t.add_argument("--save-freq", type=int, default=-1,
+                   help="save a checkpoint every N env steps into <run>/checkpoints (-1: off)")  # fmt: skip
+    t.add_argument("-tb", "--tensorboard-log", default=None, metavar="DIR",
+                   help="also write TensorBoard logs to DIR/<run name> (the run folder always gets them)")  # fmt: skip
     t.add_argument(
         "--n-envs", type=int, default=None, help="parallel envs (default: the YAML's n_envs)"
     )
@@ -180,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--model", required=True, help="model.zip of a run folder (a trusted file: see above)"
     )
+    e.add_argument("--algo", choices=ALGOS, default=None,
+                   help="the model's algorithm (default: the run's config.yaml; needed for a "
+                   "model saved by your own SB3 script)")  # fmt: skip
     e.add_argument("--env", default=None, help="Gymnasium id (default: the run's env)")
     _env_args(e, " (default: the run's)")
     _setting_args(e, defaults=False)
@@ -254,7 +265,7 @@ def cmd_train(args: argparse.Namespace, command: str) -> int:
         algo=args.algo, env_id=args.env, shield=args.shield, disturbance=args.disturbance,
         alpha=args.alpha, dynamics=args.dynamics, seed=args.seed, timesteps=args.timesteps,
         n_envs=args.n_envs, hyperparams=parse_overrides(args.hyperparams),
-        eval_episodes=args.eval_episodes, train_on_applied=args.train_on_applied,
+        eval_episodes=args.eval_episodes, train_on_applied=args.train_on_applied, device=args.device,
         env_kwargs=_env_kwargs(args.env_kwargs), gym_packages=tuple(args.gym_packages or ()),
         adapters_file=args.adapters_file,
     )  # fmt: skip
@@ -263,9 +274,17 @@ def cmd_train(args: argparse.Namespace, command: str) -> int:
     out = check_output_path(args.out or os.path.join("runs", cfg.name))
     from safe_joint_env.train.run import train_run
 
+    for flag, value in (("--eval-freq", args.eval_freq), ("--save-freq", args.save_freq)):
+        if value == 0 or value < -1:
+            raise ConfigError(f"Expected {flag} > 0 (or -1: off), got {value}")
+    if args.eval_freq > 0 and args.eval_episodes < 1:
+        raise ConfigError("--eval-freq needs --eval-episodes >= 1")
     m = train_run(cfg, out, hyperparams_file=args.hyperparams_file, command=command,
-                  progress_bar=not args.no_progress)  # fmt: skip
-    print(json.dumps({"run": str(out), "train": m["train"], "eval": m.get("eval", {})}, indent=2))
+                  progress_bar=not args.no_progress, eval_freq=args.eval_freq,
+                  save_freq=args.save_freq, tensorboard_log=args.tensorboard_log)  # fmt: skip
+    from safe_joint_env.train.run import strict_json
+
+    print(strict_json({"run": str(out), "train": m["train"], "eval": m.get("eval", {})}))
     return 0
 
 
@@ -310,25 +329,38 @@ def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
 
 def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     """``evaluate``: a saved model under any setting (defaults from its run folder)."""
-    from safe_joint_env.train.run import evaluate_model, make_env_fn, write_json_atomic
+    from safe_joint_env.train.run import evaluate_model, make_env_fn, strict_json, write_json_atomic
 
     model_path = pathlib.Path(args.model)
     if not model_path.is_file():
         raise ConfigError(f"No model at {model_path}")
     run_cfg = read_run_config(model_path)
-    algo = run_cfg.get("algo")
+    algo = args.algo or run_cfg.get("algo")
     if algo is None:
         raise ConfigError(
-            f"{model_path.parent / 'config.yaml'} is missing or names no algo: cannot tell the "
-            f"algorithm of {model_path}"
+            f"{model_path.parent / 'config.yaml'} is missing or names no algo: give --algo "
+            f"({'|'.join(ALGOS)}) for the model {model_path}"
+        )
+    if run_cfg.get("algo") is not None and args.algo is not None and args.algo != run_cfg["algo"]:
+        raise ConfigError(
+            f"--algo {args.algo} contradicts {model_path.parent / 'config.yaml'} "
+            f"(algo: {run_cfg['algo']})"
         )
     env_id = args.env or run_cfg.get("env_id")
     if not isinstance(env_id, str):
         raise ConfigError(f"{model_path.parent / 'config.yaml'} names no env_id: give --env")
     same_env = env_id == run_cfg.get("env_id")
-    packages = tuple(
-        args.gym_packages if args.gym_packages is not None else run_cfg.get("gym_packages") or ()
-    )
+    named = list(run_cfg.get("gym_packages") or [])
+    if args.gym_packages is not None:
+        packages = tuple(args.gym_packages)
+    elif named:  # a file names them: imported only when the user names them too
+        raise ConfigError(
+            f"{model_path.parent / 'config.yaml'} names gym_packages {named}; evaluate imports "
+            f"modules only when you name them: add --gym-packages {' '.join(named)} "
+            "(it imports them: trust the run folder first)"
+        )
+    else:
+        packages = ()
     # the same env: the run's env kwargs, updated key by key by --env-kwargs (as train does)
     run_kwargs = dict(run_cfg.get("env_kwargs") or {}) if same_env else {}
     env_kwargs = {**run_kwargs, **_env_kwargs(args.env_kwargs or [])}
@@ -376,8 +408,9 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"Cannot make {env_id!r} with this setting: {exc}") from exc
     try:
+        policy = run_cfg.get("policy") or default_policy(env.observation_space)
         model = load_model(
-            model_path, algo, env, env_id=env_id, policy=str(run_cfg.get("policy", "MlpPolicy")),
+            model_path, algo, env, env_id=env_id, policy=str(policy),
             train_on_applied=applied, policy_kwargs=algo_kwargs.get("policy_kwargs"),
         )  # fmt: skip
     finally:
@@ -403,7 +436,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         result["video"] = {k: video[k] for k in ("path", "frames", "steps", "violation_steps")}
     if out is not None:
         write_json_atomic(out, result)
-    print(json.dumps(result, indent=2))
+    print(strict_json(result))
     return 0
 
 
@@ -462,7 +495,9 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
             checked.add((cfg.algo, cfg.env_id, cfg.train_on_applied))
             preflight(cfg, args.hyperparams_file)
     out = check_output_path(args.out)
-    (out / "command.txt").write_text(command + "\n")
+    from safe_joint_env.train._files import write_text_atomic
+
+    write_text_atomic(out / "command.txt", command + "\n")
     results = run_sweep(sweep, out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                         hyperparams_file=args.hyperparams_file, command=command,
                         progress=not args.no_progress)  # fmt: skip
@@ -479,7 +514,7 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace, command: str) -> int:
-    """``reproduce``: :func:`safe_joint_env.reproduce.main` with ``--out`` and ``--steps``."""
+    """``reproduce``: `safe_joint_env.reproduce.main` with ``--out`` and ``--steps``."""
     from safe_joint_env import reproduce
 
     if args.steps < 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
+import io
 import json
 import multiprocessing as mp
 import os
@@ -14,6 +15,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+from safe_joint_env.train._files import write_text_atomic
 from safe_joint_env.train.config import (
     DEFAULT_INTERVENTION_PENALTY,
     DEFAULT_SHIELD_PROJECTION,
@@ -249,10 +251,9 @@ def collect(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
                 continue
             c = m["config"]
             row = {k: c[k] for k in _ROW_KEYS}
-            train = dict(m["train"])
-            if train.get("steps_to_success", 0) is None:  # never reached: no number
-                train["steps_to_success"] = float("nan")
-            ev = dict(m.get("eval") or {})
+            # null is "no number" (strict JSON has no NaN): never reached, no success info
+            train = {k: float("nan") if v is None else v for k, v in dict(m["train"]).items()}
+            ev = {k: float("nan") if v is None else v for k, v in dict(m.get("eval") or {}).items()}
             row["timesteps"] = c.get("n_timesteps")
             _check_record(row, {**train, **ev})
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
@@ -355,10 +356,11 @@ def write_tables(out: str | os.PathLike[str]) -> tuple[pathlib.Path, pathlib.Pat
             if data
             else []
         )
-        with open(path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=keys)
-            w.writeheader()
-            w.writerows(data)
+        buf = io.StringIO(newline="")
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        w.writerows(data)
+        write_text_atomic(path, buf.getvalue())
     # The recovery rate (steps on which the shield used its recovery box) where the
     # monitor reports it; torque violations where the env reports them (AccelerationControl).
     recovery = any(np.isfinite(r["eval_recovery_rate_mean"]) for r in summary)
@@ -395,7 +397,7 @@ def write_tables(out: str | os.PathLike[str]) -> tuple[pathlib.Path, pathlib.Pat
             + f" {pm('train_cumulative_violation_steps', '.0f')} | {_reached(r)} "
             f"| {pm('train_steps_per_second', '.0f')} |"
         )
-    paths[2].write_text("\n".join(lines) + "\n")
+    write_text_atomic(paths[2], "\n".join(lines) + "\n")
     return paths
 
 
@@ -480,7 +482,7 @@ CURVE_PANELS = (
 def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
     """PNG figures in ``out``: learning curves (return, cumulative violations) and eval bars.
 
-    One colour per shield in every figure (:func:`safe_joint_env.plotting.shield_color`).
+    One colour per shield in every figure ([`safe_joint_env.plotting.shield_color`][safe_joint_env.plotting.shield_color]).
     A learning-curve panel without two logged points for any shield (a short run) is left
     out, and the figure too when no panel has data.
     """

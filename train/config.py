@@ -31,6 +31,7 @@ __all__ = [
     "check_env_id",
     "check_intervention_penalty",
     "check_output_path",
+    "default_policy",
     "import_gym_packages",
     "load_adapter",
     "load_hyperparams",
@@ -38,7 +39,22 @@ __all__ = [
 ]
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parent / "configs"
-ALGOS = ("ppo", "sac")
+ALGOS = ("ppo", "sac", "td3")
+#: RL Zoo's exploration-noise keys of the off-policy algos (TD3, SAC): ``noise_type``
+#: ``normal`` or ``ornstein-uhlenbeck`` with ``noise_std`` (turned into ``action_noise``).
+NOISE_KEYS = ("noise_type", "noise_std")
+NOISE_TYPES = ("normal", "ornstein-uhlenbeck")
+
+
+def algo_class(algo: str) -> Any:
+    """The SB3 class of ``algo`` (``ppo``, ``sac``, ``td3``)."""
+    import stable_baselines3 as sb3
+
+    if algo not in ALGOS:
+        raise ConfigError(f"Expected algo to be one of {ALGOS}, got {algo!r}")
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+
+
 #: The shield settings a run can use, with their ``--help`` text: THE one place to add a
 #: name (``SHIELDS``, the CLI choices and the help text all come from it; the env factory
 #: in ``run.make_env_fn`` builds each one, and ``safe_joint_env.plotting.SHIELD_COLORS``
@@ -95,6 +111,98 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 class ConfigError(ValueError):
     """A configuration file or option is malformed."""
+
+
+_SPACES: dict[str, Any] = {}
+
+
+def observation_space(
+    env_id: str, env_kwargs: Mapping[str, Any], gym_packages: Sequence[str] = ()
+) -> Any:
+    """The observation space of ``gym.make(env_id, **env_kwargs)`` (one env made per process and key).
+
+    Raises:
+        ConfigError: the env cannot be made with these kwargs (its error named).
+    """
+    import json
+
+    import gymnasium as gym
+
+    key = json.dumps([env_id, env_kwargs, list(gym_packages)], sort_keys=True, default=repr)
+    if key not in _SPACES:
+        check_env_id(env_id, gym_packages)
+        try:
+            env = gym.make(env_id, **env_kwargs)
+        except (TypeError, ValueError, gym.error.Error) as exc:
+            raise ConfigError(
+                f"Cannot make {env_id!r} with this setting (env_kwargs {dict(env_kwargs)}): {exc}"
+            ) from exc
+        try:
+            _SPACES[key] = env.observation_space
+        finally:
+            env.close()
+    return _SPACES[key]
+
+
+def fit_env_kwargs(
+    env_id: str,
+    file_kwargs: Mapping[str, Any],
+    user_kwargs: Mapping[str, Any],
+    gym_packages: Sequence[str] = (),
+) -> dict[str, Any]:
+    """The file's env kwargs updated by the user's; file defaults the env then refuses are dropped.
+
+    A user's kwargs win: when the env cannot be made with both (e.g. the file's
+    ``distance_scale`` with ``--env-kwargs observation=goal``, which has no distance to
+    scale), each file default the user did not set is left out in turn; the first that
+    makes the env build is dropped with a warning naming it. Without user kwargs the
+    file's are returned as they are.
+    """
+    import warnings
+
+    merged = {**file_kwargs, **user_kwargs}
+    if not user_kwargs:
+        return merged
+    try:
+        observation_space(env_id, merged, gym_packages)
+        return merged
+    except ConfigError as exc:
+        first = exc
+    for key in [k for k in file_kwargs if k not in user_kwargs]:
+        trial = {k: v for k, v in merged.items() if k != key}
+        try:
+            observation_space(env_id, trial, gym_packages)
+        except ConfigError:
+            continue
+        warnings.warn(
+            f"dropped the hyperparameter file's env_kwargs {key}={file_kwargs[key]!r} for "
+            f"{env_id}: it does not apply with your --env-kwargs ({first})",
+            stacklevel=2,
+        )
+        return trial
+    raise first
+
+
+def check_device(device: Any) -> str:
+    """``device`` if it is ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` and torch can use it."""
+    if not (isinstance(device, str) and re.fullmatch(r"auto|cpu|cuda(:\d+)?", device)):
+        raise ConfigError(f"Expected device to be auto, cpu, cuda or cuda:N, got {device!r}")
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"device {device!r}: torch sees no CUDA device here (torch.cuda.is_available() "
+                "is False); use --device cpu or auto"
+            )
+    return device
+
+
+def default_policy(observation_space: Any) -> str:
+    """SB3's policy name for an observation space: ``MultiInputPolicy`` for a Dict, else ``MlpPolicy``."""
+    import gymnasium as gym
+
+    return "MultiInputPolicy" if isinstance(observation_space, gym.spaces.Dict) else "MlpPolicy"
 
 
 def check_intervention_penalty(value: Any) -> float:
@@ -154,12 +262,12 @@ _CALIBRATION_KEYS = ("steps", "seed", "margin")
 
 
 def load_adapter(env_id: str, path: str | pathlib.Path | None = None) -> dict[str, Any] | None:
-    """The :class:`~safe_joint_env.envs.AccelerationControl` settings of ``env_id``, or None.
+    """The [`AccelerationControl`][safe_joint_env.envs.acceleration_control.AccelerationControl] settings of ``env_id``, or None.
 
     ``path`` (default ``train/configs/adapters.yml``) is YAML keyed by env id; an entry has
     ``dq_max`` and ``ddq_max`` (rad/s, rad/s^2; scalar or one per joint), ``w_max`` (the
     model-error budget, rad/s^2: ``calibrate`` for
-    :func:`~safe_joint_env.envs.calibrate_w_max`, or numbers), optional ``joints``,
+    [`calibrate_w_max`][safe_joint_env.envs.acceleration_control.calibrate_w_max], or numbers), optional ``joints``,
     ``model_error``, ``control`` and ``calibration`` (``steps``, ``seed``, ``margin``).
 
     Raises:
@@ -246,7 +354,7 @@ def load_hyperparams(
     """Hyperparameters for ``algo`` on ``env_id``: the file's ``default`` updated by its entry.
 
     Args:
-        algo: ``"ppo"`` or ``"sac"``.
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
         env_id: A Gymnasium id.
         path: YAML file; ``train/configs/<algo>.yml`` by default.
 
@@ -413,7 +521,7 @@ def linear_start(v: Any) -> float | None:
 
 
 def schedules(algo_kwargs: Mapping[str, Any]) -> dict[str, Any]:
-    """``algo_kwargs`` with each ``lin_<x>`` value of :data:`SCHEDULED` made a schedule.
+    """``algo_kwargs`` with each ``lin_<x>`` value of `SCHEDULED` made a schedule.
 
     The schedule is SB3's ``LinearSchedule(x, 0, 1)``: ``x`` at the start, 0 at the end
     (a picklable object, as SB3 saves it with the model). Other values are kept as they are.
@@ -448,7 +556,7 @@ MAX_SEED = 2**32 - 1
 
 
 def check_algo_kwargs(algo: str, algo_kwargs: Mapping[str, Any]) -> None:
-    """Raise :class:`ConfigError` for a hyperparameter ``algo`` does not take or a bad value.
+    """Raise `ConfigError` for a hyperparameter ``algo`` does not take or a bad value.
 
     Names are checked against the SB3 class's constructor (with the nearest names as a
     hint); common values (``batch_size``, ``n_steps``, ``gamma``, ...) against their
@@ -456,12 +564,18 @@ def check_algo_kwargs(algo: str, algo_kwargs: Mapping[str, Any]) -> None:
     """
     import inspect
 
-    from stable_baselines3 import PPO, SAC
-
-    cls = {"ppo": PPO, "sac": SAC}[algo]
+    cls = algo_class(algo)
     params = set(inspect.signature(cls.__init__).parameters) - {
         "self", "policy", "env", "_init_setup_model", *RESERVED,
     }  # fmt: skip
+    if "action_noise" in params:
+        params |= set(NOISE_KEYS)
+        kind = algo_kwargs.get("noise_type")
+        if kind is not None and kind not in NOISE_TYPES:
+            raise ConfigError(f"Expected noise_type to be one of {NOISE_TYPES}, got {kind!r}")
+        std = algo_kwargs.get("noise_std", 0.1)
+        if not (_number(std) and math.isfinite(std) and std >= 0):
+            raise ConfigError(f"Expected noise_std to be a number >= 0, got {std!r}")
     for key, value in algo_kwargs.items():
         if key not in params:
             near = difflib.get_close_matches(key, sorted(params), n=2, cutoff=0.6)
@@ -536,6 +650,7 @@ class RunConfig:
             )
         if not isinstance(self.env_id, str):
             raise ConfigError(f"Expected env_id to be a string, got {self.env_id!r}")
+        check_device(self.device)
         bad = [p for p in self.gym_packages if not isinstance(p, str)]
         if bad:
             raise ConfigError(f"Expected gym_packages to be module names, got {bad!r}")
@@ -557,16 +672,21 @@ class RunConfig:
             "n_timesteps",
         )
         n_envs = _count(self.n_envs if self.n_envs is not None else hp.get("n_envs", 1), "n_envs")
-        policy = hp.get("policy", "MlpPolicy")
-        if not isinstance(policy, str):
+        policy = hp.get("policy")
+        if policy is not None and not isinstance(policy, str):
             raise ConfigError(f"Expected policy to be a name such as 'MlpPolicy', got {policy!r}")
         file_env_kwargs = hp.get("env_kwargs") or {}
         if not isinstance(file_env_kwargs, Mapping):
             raise ConfigError(
                 f"Expected the hyperparameters' env_kwargs to be a mapping, got {file_env_kwargs!r}"
             )
-        env_kwargs = {**file_env_kwargs, **self.env_kwargs}  # --env-kwargs override the file
-        _check_reserved(env_kwargs, "the hyperparameters' env_kwargs", reserved=ENV_RESERVED)
+        _check_reserved(file_env_kwargs, "the hyperparameters' env_kwargs", reserved=ENV_RESERVED)
+        # --env-kwargs override the file; file defaults that the user's choice rules out go
+        env_kwargs = fit_env_kwargs(
+            self.env_id, file_env_kwargs, self.env_kwargs, self.gym_packages
+        )
+        if policy is None:  # picked from the observation space
+            policy = default_policy(observation_space(self.env_id, env_kwargs, self.gym_packages))
         projection = hp.get("shield_projection", DEFAULT_SHIELD_PROJECTION)
         if projection not in SHIELD_PROJECTIONS:
             raise ConfigError(

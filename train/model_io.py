@@ -3,7 +3,7 @@
 An SB3 ``model.zip`` is code, not data: its ``data`` entry stores the policy class, the
 spaces, learning-rate and clip-range schedules, buffer classes and the last observations
 as cloudpickle payloads, and ``BaseAlgorithm.load`` unpickles them, which runs whatever a
-crafted file contains. :func:`load_model` never unpickles any of them: it reads the JSON
+crafted file contains. `load_model` never unpickles any of them: it reads the JSON
 itself, supplies a trusted replacement (``custom_objects``) for every pickled entry it
 knows, and refuses a file with a pickled entry it does not know. The weights
 (``*.pth``) are read by ``torch.load(weights_only=True)``, torch's restricted unpickler.
@@ -44,21 +44,68 @@ _FIXED: dict[str, Any] = {
 }
 
 
+#: Entries replaced whether pickled or not: ``env`` (an id SB3's load gives ``gym.make``,
+#: which imports the id's module) and the buffer sizes ``_setup_model`` allocates with.
+_INERT: dict[str, Any] = {"env": None, "n_envs": 1, "n_steps": 1, "buffer_size": 1}
+
+
+#: Largest layer width and depth of a network a loaded file or config may ask for.
+MAX_LAYER = 8192
+MAX_LAYERS = 32
+
+
+def check_policy_kwargs(path: pathlib.Path, kwargs: Any) -> None:
+    """Refuse network sizes that would allocate without bound before the weights are read.
+
+    ``net_arch`` (a list of widths, or a dict of such lists) needs widths in
+    ``[1, MAX_LAYER]`` and at most ``MAX_LAYERS`` layers; ``n_critics`` at most 16.
+    """
+    if kwargs is None:
+        return
+    if not isinstance(kwargs, dict):
+        raise ConfigError(f"The policy_kwargs of {path} are not a mapping: {kwargs!r}")
+    arch = kwargs.get("net_arch")
+    lists = list(arch.values()) if isinstance(arch, dict) else [arch]
+    for widths in lists:
+        if widths is None:
+            continue
+        ok = (
+            isinstance(widths, list)
+            and len(widths) <= MAX_LAYERS
+            and all(isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_LAYER
+                    for w in widths)
+        )  # fmt: skip
+        if not ok:
+            raise ConfigError(
+                f"The net_arch of {path} must be lists of at most {MAX_LAYERS} layer widths "
+                f"in [1, {MAX_LAYER}], got {arch!r}"
+            )
+    n_critics = kwargs.get("n_critics", 1)
+    if not (isinstance(n_critics, int) and 1 <= n_critics <= 16):
+        raise ConfigError(f"The n_critics of {path} must be in [1, 16], got {n_critics!r}")
+
+
 def save_model(model: Any, path: str | os.PathLike[str]) -> pathlib.Path:
     """Save ``model`` to ``path`` atomically: a temporary file, then ``os.replace``.
 
     A crash or a full disk leaves the previous file (or none), never a truncated zip.
     """
+    import tempfile
+
+    from safe_joint_env.train._files import refuse_links
+
     path = pathlib.Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    refuse_links(path.parent, (path.name,))
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with open(tmp, "wb") as f:
+        with os.fdopen(fd, "wb") as f:  # a new file (O_EXCL): no planted link is followed
             model.save(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
     return path
 
 
@@ -123,7 +170,7 @@ def load_model(
 
     Args:
         path: The ``model.zip``.
-        algo: ``"ppo"`` or ``"sac"`` (from the run's ``config.yaml``).
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"`` (the run's ``config.yaml``, or ``--algo``).
         env: An env with the spaces the model must act in (its spaces replace the stored ones
             after a shape/type check).
         env_id: For messages.
@@ -174,6 +221,10 @@ def load_model(
     }
     if policy_kwargs is not None:
         trusted["policy_kwargs"] = dict(policy_kwargs)
+    stored_kwargs = data.get("policy_kwargs")
+    check_policy_kwargs(
+        path, trusted.get("policy_kwargs", stored_kwargs if not _pickled(stored_kwargs) else None)
+    )
     # The policy class and the spaces are always the trusted ones, pickled or not.
     custom: dict[str, Any] = {
         k: trusted[k] for k in ("policy_class", "observation_space", "action_space")
@@ -187,6 +238,11 @@ def load_model(
                 "value for; refusing to unpickle it (model files are code: load only trusted files)"
             )
         custom[key] = trusted[key]
+    # Plain JSON entries that would make SB3 act: an env id (handed to gym.make, which
+    # imports its module) and the sizes it allocates buffers with (prediction needs none).
+    for key, value in _INERT.items():
+        if key in data:
+            custom[key] = value
     if custom.get("lr_schedule", 0) is None:
         from stable_baselines3.common.utils import FloatSchedule
 

@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 METRICS_FILE = "metrics.json"
-#: Success rate at which :class:`SafetyCallback` records ``steps_to_success``.
+#: Success rate at which `SafetyCallback` records ``steps_to_success``.
 SUCCESS_TARGET = 0.8
 
 
@@ -92,18 +92,49 @@ class StepInfo(dict):  # type: ignore[type-arg]
 
 
 class QuickInfoCopy(gym.Wrapper):  # type: ignore[type-arg]
-    """Outermost wrapper of the training stack: its infos are :class:`StepInfo` dicts."""
+    """Outermost wrapper of the training stack: its infos are `StepInfo` dicts."""
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, terminated, truncated, StepInfo(info)
 
 
+#: The files and folders a run writes in its folder (checked for planted links).
+RUN_FILES: tuple[str, ...] = (
+    "config.yaml", "command.txt", "versions.json", "progress.csv", "metrics.json",
+    "error.json", "adapter.json", "model.zip", "monitor", "tb", "checkpoints",
+    "evaluations.npz", "best_model.zip",
+)  # fmt: skip
+
+
 def write_json_atomic(path: pathlib.Path, data: Mapping[str, Any]) -> None:
-    """Write JSON through a temporary file and ``os.replace`` (never a half-written file)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_jsonable))
-    os.replace(tmp, path)
+    """Write strict JSON through a new file and ``os.replace`` (never half-written, no link followed).
+
+    NaN and infinities (not JSON) are written as ``null``.
+    """
+    from safe_joint_env.train._files import write_text_atomic
+
+    write_text_atomic(path, strict_json(data, sort_keys=True))
+
+
+def strict_json(data: Any, *, sort_keys: bool = False) -> str:
+    """``data`` as strict JSON (RFC 8259): NaN and infinities become ``null``."""
+    return json.dumps(
+        _finite(data), indent=2, sort_keys=sort_keys, default=_jsonable, allow_nan=False
+    )
+
+
+def _finite(x: Any) -> Any:
+    """``x`` with every non-finite float (NaN, inf) replaced by None, recursively."""
+    if isinstance(x, float | np.floating):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, Mapping):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _finite(x.tolist())
+    return x
 
 
 def _jsonable(x: Any) -> Any:
@@ -142,7 +173,7 @@ def git_state(path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
 
 
 def package_versions() -> dict[str, Any]:
-    """Versions of the packages a run depends on, and the git state of the code (:func:`git_state`)."""
+    """Versions of the packages a run depends on, and the git state of the code (`git_state`)."""
     from importlib import metadata
 
     out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
@@ -182,9 +213,9 @@ def make_env_fn(
 
     ``Monitor(JointLimitMonitor(JointLimitShield(AccelerationDisturbance(env))))`` (the shield
     with ``info="lean"``: training reads only its scalar keys and the applied action), in
-    :class:`QuickInfoCopy` (SB3's per-step deep copy of the infos made cheap), where
+    `QuickInfoCopy` (SB3's per-step deep copy of the infos made cheap), where
     ``env`` is ``gym.make(env_id, **env_kwargs)`` (``dynamics=`` for the SafeJoint ids), and
-    for a torque-driven env with an ``adapter`` (a :func:`resolve_adapter` result)
+    for a torque-driven env with an ``adapter`` (a `resolve_adapter` result)
     ``AccelerationControl(gym.make(...), dq_max=..., ddq_max=..., ...)``.
 
     The disturbance bound is ``w = alpha * max(max_disturbance(limits, dt) - w_model, 0)``,
@@ -291,7 +322,7 @@ def resolve_adapter(
 ) -> dict[str, Any] | None:
     """An ``adapters.yml`` entry with a concrete budget: ``w_max`` calibrated if asked.
 
-    With ``w_max: calibrate``, :func:`safe_joint_env.envs.calibrate` runs on
+    With ``w_max: calibrate``, [`safe_joint_env.envs.calibrate`][safe_joint_env.envs.acceleration_control.calibrate] runs on
     ``AccelerationControl(gym.make(env_id, **env_kwargs), ...)`` with the entry's
     ``calibration`` settings; the result's ``w_max`` (a list, rad/s^2) and a summary of
     the calibration (``admissible``, ``max_admissible``, saturated steps, whether
@@ -498,20 +529,43 @@ def _applied_action_sac() -> Any:
 
 
 def _algo_class(algo: str, train_on_applied: bool = False) -> Any:
-    from stable_baselines3 import PPO, SAC
+    from safe_joint_env.train.config import algo_class
 
     if train_on_applied:
         return _applied_action_sac()
-    return {"ppo": PPO, "sac": SAC}[algo]
+    return algo_class(algo)
+
+
+def _action_noise(kwargs: dict[str, Any], action_space: Any) -> None:
+    """Turn RL Zoo's ``noise_type``/``noise_std`` in ``kwargs`` into SB3's ``action_noise``."""
+    kind = kwargs.pop("noise_type", None)
+    std = float(kwargs.pop("noise_std", 0.1))
+    if kind is None:
+        return
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    n = int(np.prod(action_space.shape))
+    cls = NormalActionNoise if kind == "normal" else OrnsteinUhlenbeckActionNoise
+    kwargs["action_noise"] = cls(mean=np.zeros(n), sigma=std * np.ones(n))
 
 
 def build_model(config: RunConfig, resolved: Mapping[str, Any], venv: Any) -> Any:
-    """The SB3 model of a run; what SB3 rejects at construction is a :class:`ConfigError`."""
+    """The SB3 model of a run; what SB3 rejects at construction is a `ConfigError`."""
+    from safe_joint_env.train.config import default_policy
+
     algo_cls = _algo_class(config.algo, config.train_on_applied)
+    policy, want = resolved["policy"], default_policy(venv.observation_space)
+    if policy in ("MlpPolicy", "MultiInputPolicy") and policy != want:
+        raise ConfigError(
+            f"policy {policy} does not fit the {type(venv.observation_space).__name__} "
+            f"observation space of {config.env_id!r}: use {want} (or leave policy out: it is "
+            "picked from the space)"
+        )
     try:
         # A deep copy: SB3 adds keys to policy_kwargs in place, which would change the
         # recorded configuration (and make a finished run look different on resume).
         kwargs = schedules(copy.deepcopy(resolved["algo_kwargs"]))  # lin_<x> strings
+        _action_noise(kwargs, venv.action_space)
         if isinstance(kwargs.get("replay_buffer_class"), str):  # a name from the YAML file
             from stable_baselines3.common import buffers
             from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
@@ -536,9 +590,9 @@ def run_env_fn(
     resolved: Mapping[str, Any],
     **kwargs: Any,
 ) -> Callable[[], gym.Env]:
-    """:func:`make_env_fn` for a run's configuration.
+    """`make_env_fn` for a run's configuration.
 
-    ``resolved`` is :meth:`RunConfig.resolved`: its ``env_kwargs`` (the YAML file's,
+    ``resolved`` is `RunConfig.resolved`: its ``env_kwargs`` (the YAML file's,
     updated by ``--env-kwargs``), ``shield_projection`` and
     ``shield_intervention_penalty``; ``kwargs``: ``monitor_dir``, ``rank``.
     """
@@ -551,7 +605,7 @@ def run_env_fn(
 
 
 def make_vec_env_checked(fns: Sequence[Callable[[], gym.Env]], env_id: str) -> Any:
-    """``DummyVecEnv(fns)``; an env that cannot be made with this setting is a :class:`ConfigError`."""
+    """``DummyVecEnv(fns)``; an env that cannot be made with this setting is a `ConfigError`."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     try:
@@ -619,7 +673,7 @@ def evaluate_model(
         correction, ``recovery_rate`` (steps on which the shield used its recovery box /
         steps) and ``disturbance_over_budget_rate`` where the monitor reports them; plus
         env steps/s. ``projection`` and ``intervention_penalty`` are the shields'
-        (:func:`make_env_fn`), the run's ``shield_projection`` and
+        (`make_env_fn`), the run's ``shield_projection`` and
         ``shield_intervention_penalty``; the return is the task's (``info["reward_task"]``,
         without the shield's or a baseline's penalty).
     """
@@ -677,6 +731,19 @@ def evaluate_model(
     return out
 
 
+def _logger(run_dir: pathlib.Path, tensorboard_log: Any, name: str) -> Any:
+    """SB3 logger: progress.csv and TensorBoard in the run folder, TensorBoard in ``tensorboard_log``/name too."""
+    from stable_baselines3.common.logger import Logger, make_output_format
+
+    formats = [
+        make_output_format("csv", str(run_dir)),
+        make_output_format("tensorboard", str(run_dir)),
+    ]
+    if tensorboard_log is not None:
+        formats.append(make_output_format("tensorboard", str(pathlib.Path(tensorboard_log) / name)))
+    return Logger(str(run_dir), formats)
+
+
 def train_run(
     config: RunConfig,
     out_dir: str | os.PathLike[str],
@@ -684,8 +751,17 @@ def train_run(
     hyperparams_file: str | None = None,
     command: str | None = None,
     progress_bar: bool = False,
+    eval_freq: int = -1,
+    save_freq: int = -1,
+    tensorboard_log: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Train one agent; write the run folder; return its metrics.
+
+    RL Zoo's options: ``eval_freq`` > 0 evaluates every ``eval_freq`` env steps
+    (``config.eval_episodes`` episodes, SB3's ``EvalCallback``: ``evaluations.npz`` and
+    ``best_model.zip`` in the run folder); ``save_freq`` > 0 saves a checkpoint every
+    ``save_freq`` env steps into ``checkpoints/``; ``tensorboard_log`` also writes the
+    TensorBoard logs to ``<tensorboard_log>/<run name>``.
 
     The folder gets ``config.yaml`` (resolved), ``command.txt``, ``versions.json``,
     ``model.zip``, ``progress.csv`` and TensorBoard logs (``tb/``), SB3 monitor CSVs
@@ -693,14 +769,18 @@ def train_run(
     metrics). A failure writes ``error.json`` and re-raises.
     """
     import torch
-    from stable_baselines3.common.logger import configure
 
     check_env_id(config.env_id, config.gym_packages)
+    from safe_joint_env.train._files import refuse_links, write_text_atomic
+
     run_dir = pathlib.Path(out_dir)
+    refuse_links(run_dir, ())
     run_dir.mkdir(parents=True, exist_ok=True)
+    # every file this run writes: none may be a planted link (SB3 opens some of them itself)
+    refuse_links(run_dir, RUN_FILES)
     resolved = config.resolved(hyperparams_file)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
-    (run_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
+    write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
+    write_text_atomic(run_dir / "command.txt", (command or " ".join(sys.argv)) + "\n")
     write_json_atomic(run_dir / "versions.json", package_versions())
     # A re-run starts clean: no stale result, error or TensorBoard log survives it.
     for stale in [
@@ -713,6 +793,7 @@ def train_run(
         torch.set_num_threads(1)
         monitor_dir = run_dir / "monitor"
         monitor_dir.mkdir(exist_ok=True)
+        refuse_links(monitor_dir, tuple(f"{i}.monitor.csv" for i in range(resolved["n_envs"])))
         adapter = resolve_adapter(config.env_id, resolved["adapter"], env_kwargs=resolved["env_kwargs"],
                                   gym_packages=config.gym_packages)  # fmt: skip
         if adapter is not None:
@@ -724,7 +805,7 @@ def train_run(
         venv = make_vec_env_checked(fns, config.env_id)
         venv.seed(config.seed)
         model = build_model(config, resolved, venv)
-        model.set_logger(configure(str(run_dir), ["csv", "tensorboard"]))
+        model.set_logger(_logger(run_dir, tensorboard_log, config.name))
         from safe_joint_env.train.baselines import BASELINES, baseline_callback
 
         callback = SafetyCallback()
@@ -733,6 +814,25 @@ def train_run(
             callbacks.append(extra)
         if progress_bar:
             callbacks.append(ProgressBar(resolved["n_timesteps"], desc=config.name))
+        n_envs = resolved["n_envs"]
+        if eval_freq > 0:
+            from stable_baselines3.common.callbacks import EvalCallback
+
+            eval_env = make_vec_env_checked([run_env_fn(config, adapter, resolved)], config.env_id)
+            eval_env.seed(eval_seed(config.seed) + 500)  # apart from the final evaluation's
+            callbacks.append(EvalCallback(
+                eval_env, n_eval_episodes=config.eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
+                log_path=str(run_dir), best_model_save_path=str(run_dir), deterministic=True,
+                verbose=0,
+            ))  # fmt: skip
+        if save_freq > 0:
+            from stable_baselines3.common.callbacks import CheckpointCallback
+
+            (run_dir / "checkpoints").mkdir(exist_ok=True)
+            callbacks.append(CheckpointCallback(
+                save_freq=max(save_freq // n_envs, 1), save_path=str(run_dir / "checkpoints"),
+                name_prefix="model",
+            ))  # fmt: skip
         t0 = time.perf_counter()
         model.learn(total_timesteps=resolved["n_timesteps"], callback=callbacks)
         wall = time.perf_counter() - t0

@@ -1,6 +1,6 @@
 """Videos of shielded episodes with each joint's position drawn against its limits.
 
-:func:`record_video` renders an episode (``render_mode="rgb_array"``; headless with
+`record_video` renders an episode (``render_mode="rgb_array"``; headless with
 ``MUJOCO_GL=egl``) and puts a side panel next to every frame: one track per joint from
 its lower to its upper position limit, the joint's position at the step's end, the range
 it swept within the step (continuous time, from the env's ``info``) and the limits; a
@@ -36,7 +36,7 @@ VIDEO_SUFFIXES = (".mp4", ".gif")
 
 
 def check_video_path(path: str | os.PathLike[str]) -> pathlib.Path:
-    """A writable ``.mp4`` or ``.gif`` path with the video extra installed, or :class:`ConfigError`."""
+    """A writable ``.mp4`` or ``.gif`` path with the video extra installed, or `ConfigError`."""
     from safe_joint_env.train.config import check_output_path
 
     given, path = str(path), pathlib.Path(path)
@@ -58,7 +58,7 @@ class JointPanel:
     """A matplotlib side panel: each joint's position against its limits, as an RGB image.
 
     Args:
-        limits: The joints' :class:`~safe_joint_env.JointLimits` (infinite limits are drawn
+        limits: The joints' [`JointLimits`][safe_joint_env.limits.JointLimits] (infinite limits are drawn
             as +-pi around 0).
         height: Panel height in pixels (the frame's height).
         width: Panel width in pixels.
@@ -265,7 +265,7 @@ def record_video(
 ) -> dict[str, Any]:
     """Record one episode of ``policy`` with the joint panel to ``path`` (``.mp4`` or ``.gif``).
 
-    ``kwargs`` go to :func:`episode_frames` (shield, disturbance, alpha, dynamics, seed,
+    ``kwargs`` go to `episode_frames` (shield, disturbance, alpha, dynamics, seed,
     size, max_steps, ...). Returns the episode's summary with ``path`` and ``frames``.
     """
     path = check_video_path(path)
@@ -294,7 +294,7 @@ def readme_gif(
 ) -> dict[str, Any]:
     """The README's GIF: PandaReach, adversarial disturbance, no shield | robust shield.
 
-    Both sides run the same reckless agent (:func:`toward_the_limits`) from the same reset;
+    Both sides run the same reckless agent (`toward_the_limits`) from the same reset;
     every ``every``-th frame is kept to keep the file small.
     """
     n = 7

@@ -2,10 +2,10 @@
 
 ``import safe_joint_env`` never imports torch; this subpackage does. See docs/torch.md.
 
-- :class:`AccelerationBounds`: the box (Alg. 3-4 or Eq. 2) on any device, float32
+- `AccelerationBounds`: the box (Alg. 3-4 or Eq. 2) on any device, float32
   certified by a running error analysis or float64 equal to the numpy path.
-- :class:`TorchDoubleIntegratorEnv`: a reference batched double-integrator reach env.
-- :class:`TorchJointLimitShield`: a vector-env wrapper that shields batched torch envs.
+- `TorchDoubleIntegratorEnv`: a reference batched double-integrator reach env.
+- `TorchJointLimitShield`: a vector-env wrapper that shields batched torch envs.
 """
 
 from safe_joint_env.torch._bounds import AccelerationBounds, Box, BoxDetail

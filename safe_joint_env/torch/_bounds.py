@@ -31,8 +31,8 @@ _BOUND_MODULES = itertools.count()
 def instantiate(xp: Any) -> Any:
     """The kernel's generic per-joint definitions bound to the elementwise ops of ``xp``.
 
-    ``xp`` is :data:`~._ops.TORCH` or an :class:`~._ops.ErrorOps`; the definitions are
-    :mod:`safe_joint_env._formulas`' (one source of truth for every backend).
+    ``xp`` is `TORCH` or an `ErrorOps`; the definitions are
+    `safe_joint_env._formulas`' (one source of truth for every backend).
 
     Like ``_formulas.instantiate``, but the bound functions' globals are those of a real
     (registered) module: ``torch.compile`` resolves a function's globals through its
@@ -84,7 +84,7 @@ class BoxDetail(NamedTuple):
         upper: Upper bound, rad/s^2.
         viable: The state is in the robust kernel (Eq. 11), as evaluated in the dtype.
         certified: The box is provably inside the exact box (see
-            :class:`AccelerationBounds`); always True without the error analysis.
+            `AccelerationBounds`); always True without the error analysis.
     """
 
     lower: torch.Tensor
@@ -103,7 +103,7 @@ def _round_up_f32(err64: np.ndarray) -> np.ndarray:
 class AccelerationBounds:
     """The shield's acceleration box for batched torch states, on any device.
 
-    Same mathematics as :class:`safe_joint_env.AccelerationBounds` (Alg. 3 with Alg. 4
+    Same mathematics as [`safe_joint_env.AccelerationBounds`][safe_joint_env.bounds.AccelerationBounds] (Alg. 3 with Alg. 4
     outside the kernel, or Eq. 2 for ``method="naive"``), evaluated elementwise with
     torch ops from the kernel's backend-generic per-joint definition: no Python loop
     over joints or states, no host-device synchronisation, usable inside
@@ -112,7 +112,7 @@ class AccelerationBounds:
     **float64**: the same numbers as the numpy path (to 1e-12 ddq_max).
 
     **float32 (certified)**: the formulas are evaluated with a running error analysis
-    (:mod:`safe_joint_env.torch._ops`) that bounds, for every side of the box, the
+    (`safe_joint_env.torch._ops`) that bounds, for every side of the box, the
     distance ``e`` of the float32 value to the exact real value of the same formula
     (state as given, limits and dt as the numpy path has them in float64). Each side
     is then moved inward by its bound, with directed rounding:
@@ -130,13 +130,13 @@ class AccelerationBounds:
     is the simulator's.
 
     Non-finite states give NaN boxes (no check, which would synchronise); call
-    :meth:`check_state` to raise a :class:`~safe_joint_env.StateError` naming the joint.
+    `check_state` to raise a [`StateError`][safe_joint_env.errors.StateError] naming the joint.
 
     Args:
         limits: Joint limits of n joints.
         dt: Control period, s.
         w_max: Disturbance bound, rad/s^2, scalar or (n,), at most
-            :func:`safe_joint_env.max_disturbance` (viability method).
+            [`safe_joint_env.max_disturbance`][safe_joint_env.bounds.max_disturbance] (viability method).
         method: ``"viability"`` or ``"naive"``.
         bound: ``"paper"`` or ``"multistep"``: which ``max_disturbance`` caps ``w_max``.
         device: Torch device of the parameters (and of the states it accepts).
@@ -335,7 +335,7 @@ class AccelerationBounds:
         return qv, qe, dqv, dqe
 
     def check_state(self, q: torch.Tensor, dq: torch.Tensor) -> None:
-        """Raise :class:`~safe_joint_env.StateError` for a non-finite entry (synchronises)."""
+        """Raise [`StateError`][safe_joint_env.errors.StateError] for a non-finite entry (synchronises)."""
         qv, _, dqv, _ = self._states(q, dq)
         for name, x in (("q", qv), ("dq", dqv)):
             bad = ~torch.isfinite(x)
@@ -399,7 +399,7 @@ class AccelerationBounds:
         return torch.where(side.e > 0.0, moved, side.v)
 
     def _tracked(self, q: torch.Tensor, qe: Any, dq: torch.Tensor, dqe: Any) -> tuple[Any, ...]:
-        """The untightened sides as :class:`~._ops.Tracked` (value, error bound), and viable."""
+        """The untightened sides as `Tracked` (value, error bound), and viable."""
         xp = self._xp
         tq = xp.exact(q) if qe is None else xp.value(q, qe)
         tdq = xp.exact(dq) if dqe is None else xp.value(dq, dqe)
@@ -435,11 +435,11 @@ class AccelerationBounds:
         """Box of commanded accelerations for states of shape (..., n).
 
         Args:
-            q: Joint positions, rad, (..., n), on :attr:`device`.
+            q: Joint positions, rad, (..., n), on `device`.
             dq: Joint velocities, rad/s, same shape.
 
         Returns:
-            ``Box(lower, upper)``, tensors of the state's shape in :attr:`dtype`, rad/s^2.
+            ``Box(lower, upper)``, tensors of the state's shape in `dtype`, rad/s^2.
 
         Raises:
             TypeError: not a floating tensor.
@@ -450,7 +450,7 @@ class AccelerationBounds:
         return Box(d.lower, d.upper)
 
     def detail(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:
-        """The box plus the ``viable`` and ``certified`` flags (see :class:`BoxDetail`)."""
+        """The box plus the ``viable`` and ``certified`` flags (see `BoxDetail`)."""
         return self._evaluate(*self._states(q, dq))
 
     def shield(self, q: torch.Tensor, dq: torch.Tensor, acc: torch.Tensor) -> torch.Tensor:

@@ -4,9 +4,9 @@ The per-joint math is written once, with arithmetic operators and a small namesp
 ``xp`` of elementwise functions (``where``, ``minimum``, ``maximum``, ``sqrt``,
 ``abs``, logical ``&``/``|``/``~``). This module provides two such namespaces:
 
-- :data:`TORCH`: plain torch ops (the float64 path, and float32 without certification).
-- :class:`ErrorOps`: a *running error analysis* (Wilkinson) of the same code. Each
-  value is a :class:`Tracked` pair ``(v, e)``: the float32 (or float64) value ``v``
+- `TORCH`: plain torch ops (the float64 path, and float32 without certification).
+- `ErrorOps`: a *running error analysis* (Wilkinson) of the same code. Each
+  value is a `Tracked` pair ``(v, e)``: the float32 (or float64) value ``v``
   and a rigorous bound ``e >= |v - x|`` on its distance to the exact real value ``x``
   of the same expression (exact inputs, exact arithmetic). Every operation adds its
   own rounding error (``|fl(a op b) - a op b| <= u |fl(a op b)|``, Higham, "Accuracy

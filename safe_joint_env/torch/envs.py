@@ -76,14 +76,14 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         w_max: Disturbance bound, rad/s^2, scalar or (n,) (default 0).
         disturbance: ``"none"``, ``"uniform"`` (i.i.d. in ``[-w_max, w_max]``),
             ``"worst"`` (``+-w_max`` along the step's end velocity: toward the limit the
-            joint heads for, the paper's worst case) or a :data:`DisturbanceFn`
+            joint heads for, the paper's worst case) or a `DisturbanceFn`
             (clipped into ``[-w_max, w_max]``).
         init_w_max: Start states are sampled in the robust kernel for this disturbance
             bound (default ``w_max``): every start state is viable.
         device, dtype: Where and in which precision the state lives.
         seed: Seed of the env's torch generator.
         tol: Excess (rad or rad/s) counted as a violation, as for
-            :class:`~safe_joint_env.JointLimitMonitor` (float rounding is ignored); 0
+            [`JointLimitMonitor`][safe_joint_env.wrappers.monitor.JointLimitMonitor] (float rounding is ignored); 0
             counts any excess. ``infos["violation_excess"]`` has the raw value.
 
     Attributes:
@@ -171,7 +171,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         return torch.clamp(a, -1.0, 1.0) * self._ddq
 
     def acc_to_action(self, acc: torch.Tensor) -> torch.Tensor:
-        """Commanded acceleration -> normalised action (inverse of :meth:`action_to_acc`)."""
+        """Commanded acceleration -> normalised action (inverse of `action_to_acc`)."""
         return acc.to(self.dtype) / self._ddq
 
     def _uniform(self, shape: tuple[int, ...]) -> torch.Tensor:

@@ -24,7 +24,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
     The env holds ``num_envs`` sub-envs in tensors (Isaac Lab / ManiSkill style) and
     takes a ``(num_envs, n)`` action tensor whose entries map affinely to joint
     accelerations. Each step reads ``(q, dq)``, computes the box with
-    :class:`~safe_joint_env.torch.AccelerationBounds` on the env's device (no host
+    [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds] on the env's device (no host
     synchronisation), clips the commanded accelerations into it and steps the env with
     the corresponding actions. The agent's tensor is never modified.
 
@@ -44,7 +44,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: A vector env with a Box action space of shape ``(n,)`` per sub-env.
         limits, dt: The joint limits and control period (default: the env's).
-        w_max, method, bound: As for :class:`~safe_joint_env.torch.AccelerationBounds`.
+        w_max, method, bound: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
         dtype: Precision of the box (default: the env's ``dtype`` or float32).
         state_fn: ``state_fn(env) -> (q, dq)`` when the env has no ``joint_state()``.
 

@@ -93,7 +93,7 @@ def run_shield_kernel(
     scale: bool,
     brake: bool,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
-    """One call of :func:`safe_joint_env._kernel.shield_loop` for states and actions (m, n).
+    """One call of `safe_joint_env._kernel.shield_loop` for states and actions (m, n).
 
     Shared by the per-env and the vector shield. Returns ``(out, flags, bad_actions)``
     (see the kernel's ``OUT_*``/``FLAG_*`` rows); a non-finite state raises the
@@ -168,11 +168,22 @@ class StateReader1D:
         return q, dq
 
 
-class PassesContractThrough:
+class GoalEnvForwarding:
+    """Forwards a goal env's ``compute_reward`` (Gymnasium's wrappers forward no methods).
+
+    SB3's ``check_env`` calls it on the outermost wrapper; HER through ``env_method``.
+    """
+
+    def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any) -> Any:
+        """The wrapped goal env's ``compute_reward(achieved_goal, desired_goal, info)``."""
+        return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)  # type: ignore[attr-defined]
+
+
+class PassesContractThrough(GoalEnvForwarding):
     """Marker of this package's wrappers: they pass the env's action units through unchanged.
 
     Their ``joint_limits``/``dt`` are what *they* enforce, not the env's own contract,
-    so :func:`find_contract` looks past them.
+    so `find_contract` looks past them. They forward ``compute_reward``.
     """
 
 
@@ -187,9 +198,9 @@ def stack(env: Any) -> list[Any]:
 def find_contract(env: Any) -> Any | None:
     """The outermost object in ``env``'s stack that exposes the joint contract.
 
-    The contract is a :class:`~safe_joint_env.JointLimits` attribute ``joint_limits``
+    The contract is a [`JointLimits`][safe_joint_env.limits.JointLimits] attribute ``joint_limits``
     (with ``dt`` and ``joint_state()``), as on this project's envs and on
-    :class:`safe_joint_env.envs.AccelerationControl`. Any wrapper of the stack can
+    [`safe_joint_env.envs.AccelerationControl`][safe_joint_env.envs.acceleration_control.AccelerationControl]. Any wrapper of the stack can
     expose it (what ``get_wrapper_attr`` would find); this package's own wrappers are
     skipped (their limits are what they enforce, possibly tighter than the env's).
     """
@@ -316,7 +327,7 @@ def refuse_unknown_actions(env: Any, who: str, opt_in: bool) -> None:
     Raises:
         TypeError: ``env`` wraps a MuJoCo model, no level of its stack exposes the
             ``joint_limits`` contract and ``opt_in`` (``actions_are_accelerations``)
-            is False. The message names :class:`safe_joint_env.envs.AccelerationControl`.
+            is False. The message names [`safe_joint_env.envs.AccelerationControl`][safe_joint_env.envs.acceleration_control.AccelerationControl].
     """
     if opt_in or find_contract(env) is not None:
         return
@@ -327,7 +338,7 @@ def refuse_unknown_actions(env: Any, who: str, opt_in: bool) -> None:
 
 
 def unknown_actions_error(who: str, name: str, model: Any) -> TypeError:
-    """The ``TypeError`` of :func:`refuse_unknown_actions`."""
+    """The ``TypeError`` of `refuse_unknown_actions`."""
     return TypeError(
         f"{who}: {name} is a MuJoCo env whose actions are not known to be joint "
         f"accelerations ({actuator_kind(model)}); the shield would treat them as "
@@ -401,7 +412,7 @@ def resolve_joint_access(
     """Find the joint limits, the control period and how to read ``(q, dq)``.
 
     In order: explicit arguments; the joint contract (``joint_limits``, ``dt``,
-    ``joint_state()``) on any level of the wrapper stack (:func:`find_contract`);
+    ``joint_state()``) on any level of the wrapper stack (`find_contract`);
     a Gymnasium MuJoCo env's model (hinge/slide joints driven by actuators,
     ``jnt_range``; unlimited joints get infinite position limits; ``dq_max`` and
     ``ddq_max`` are then required).
@@ -409,7 +420,7 @@ def resolve_joint_access(
     Explicit ``limits`` may be tighter than the env's own, not looser; an explicit
     ``dt`` must equal the env's control period when the env has one. With
     ``check_actions`` (wrappers that send actions down), action wrappers between ``env``
-    and the contract are refused (:func:`refuse_action_wrappers`).
+    and the contract are refused (`refuse_action_wrappers`).
 
     Raises:
         TypeError: ``limits`` is not a JointLimits, ``state_fn`` not callable, or an
@@ -530,7 +541,7 @@ class ActionMap:
     Custom ``action_to_acc``/``acc_to_action`` are checked when given (shapes, finite
     values and the round trip ``to_acc(to_action(x)) == x`` within ``1e-9 ddq_max`` at
     ``-ddq_max``, 0 and ``ddq_max``) and every applied action is checked again
-    (:meth:`to_action_checked`).
+    (`to_action_checked`).
 
     Attributes:
         custom: True for user maps (the kernel then works on accelerations).
@@ -632,7 +643,7 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
     """Whether a step's realised disturbance exceeded the shield's budget, if it is reported.
 
     The realised disturbance of the step is bounded by ``|disturbance_w|`` (the
-    :class:`AccelerationDisturbance` wrapper's ``w``) plus ``acc_error_max`` (the env's
+    `AccelerationDisturbance` wrapper's ``w``) plus ``acc_error_max`` (the env's
     largest |realised - commanded| acceleration, torque-driven envs); ``budget`` is the
     shield's ``w_max`` (+ rounding slack), rad/s^2, shape (..., n).
 
@@ -654,7 +665,7 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
 
 
 def work_layout(n: int) -> dict[str, int]:
-    """Offsets of the parts of :func:`make_work`'s buffer for ``n`` joints (``_kernel.WORK_CFG``)."""
+    """Offsets of the parts of `make_work`'s buffer for ``n`` joints (``_kernel.WORK_CFG``)."""
     cfg = _kernel.WORK_CFG * n
     out = cfg + _kernel.WORK_SCALARS
     return {"params": 0, "center": _kernel.PARAM_ROWS * n, "half": (_kernel.PARAM_ROWS + 1) * n,
@@ -681,7 +692,7 @@ def make_work(
 
 
 def find_disturbance_bound(env: Any, budget: NDArray[np.float64]) -> bool:
-    """True when the :class:`AccelerationDisturbance` wrappers below bound ``|w|`` within ``budget``.
+    """True when the `AccelerationDisturbance` wrappers below bound ``|w|`` within ``budget``.
 
     (Each one's ``w`` is checked against its own ``w_max`` every step; stacked ones add
     up, so the sum of their ``w_max`` is compared. The shield then needs no per-step

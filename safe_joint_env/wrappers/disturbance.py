@@ -85,16 +85,16 @@ class AccelerationDisturbance(gym.Wrapper, gym.utils.RecordConstructorArgs, Pass
             the step's end under the command, or toward the nearer limit when it is 0);
             or a callable ``fn(q, dq, acc, w_max, rng) -> w``.
         sign: +1 or -1 for ``"constant"``.
-        limits: As for :class:`JointLimitShield`.
-        dt: As for :class:`JointLimitShield`.
-        state_fn: As for :class:`JointLimitShield`.
-        dq_max: As for :class:`JointLimitShield`.
-        ddq_max: As for :class:`JointLimitShield`.
-        action_to_acc: As for :class:`JointLimitShield` (checked the
+        limits: As for `JointLimitShield`.
+        dt: As for `JointLimitShield`.
+        state_fn: As for `JointLimitShield`.
+        dq_max: As for `JointLimitShield`.
+        ddq_max: As for `JointLimitShield`.
+        action_to_acc: As for `JointLimitShield` (checked the
             same way: the disturbed action must be finite and round-trip).
-        acc_to_action: As for :class:`JointLimitShield` (checked the
+        acc_to_action: As for `JointLimitShield` (checked the
             same way: the disturbed action must be finite and round-trip).
-        actions_are_accelerations: As for :class:`JointLimitShield`: opt-in for a MuJoCo
+        actions_are_accelerations: As for `JointLimitShield`: opt-in for a MuJoCo
             env without the joint contract (refused with a ``TypeError`` otherwise).
 
     The random draws use the wrapper's own generator ``self.rng``, seeded by
@@ -106,7 +106,7 @@ class AccelerationDisturbance(gym.Wrapper, gym.utils.RecordConstructorArgs, Pass
     Raises:
         DisturbanceError: ``w_max`` negative or malformed; a callable returned
             ``|w| > w_max`` or a wrong shape (at step time).
-        ValueError: ``env``'s stack holds a :class:`JointLimitShield` (the disturbance
+        ValueError: ``env``'s stack holds a `JointLimitShield` (the disturbance
             must sit between the shield and the env).
     """
 

@@ -32,10 +32,10 @@ def make_shielded_env(
             (so it also works as SB3's ``wrapper_class``).
         w_max: The shield's disturbance bound, rad/s^2 (0: nominal shield).
         shield: False leaves the shield out (the unshielded baseline).
-        disturbance: A kind of :class:`AccelerationDisturbance` (``"none"``: no wrapper).
+        disturbance: A kind of `AccelerationDisturbance` (``"none"``: no wrapper).
         disturbance_w_max: Its bound, rad/s^2; ``w_max`` when None.
-        shield_kwargs: More :class:`JointLimitShield` arguments (``info="lean"`` ...).
-        monitor: False leaves the :class:`JointLimitMonitor` out.
+        shield_kwargs: More `JointLimitShield` arguments (``info="lean"`` ...).
+        monitor: False leaves the `JointLimitMonitor` out.
         **env_kwargs: Passed to ``gym.make``.
 
     With SB3, pass this function as ``make_vec_env``'s env: SB3 then puts its ``Monitor``

@@ -51,12 +51,34 @@ _F64 = np.dtype(np.float64)
 _MARK = 1e-6
 
 
+def _check_no_monitor_below(env: gym.Env) -> None:
+    """Refuse an SB3 ``Monitor`` below that would read this monitor's keys (it cannot see them).
+
+    ``make_vec_env(..., wrapper_class=JointLimitMonitor, monitor_kwargs=dict(info_keywords=
+    EPISODE_KEYS))`` puts SB3's Monitor *inside* this one, where the keys never appear (SB3
+    then fails at the episode's end with a bare ``KeyError``).
+    """
+    from safe_joint_env.wrappers._common import stack
+
+    for level in stack(env):
+        keys = getattr(level, "info_keywords", None)
+        if type(level).__name__ == "Monitor" and keys:
+            ours = [k for k in keys if k in EPISODE_KEYS]
+            if ours:
+                raise ValueError(
+                    f"SB3's Monitor (info_keywords {list(ours)}) is below JointLimitMonitor and "
+                    "cannot see the keys it adds: build the monitor inside the env factory, e.g. "
+                    "make_vec_env(lambda: JointLimitMonitor(JointLimitShield(gym.make(env_id))), "
+                    "n_envs, monitor_kwargs=dict(info_keywords=EPISODE_KEYS)), not as wrapper_class"
+                )
+
+
 def step_excess(
     info: dict[str, Any],
     limits: JointLimits,
     state: Callable[[], tuple[ArrayLike, ArrayLike]] | None,
 ) -> dict[str, NDArray[np.float64]]:
-    """Per-joint excess of each kind of :data:`VIOLATION_KINDS` for one step (>= 0).
+    """Per-joint excess of each kind of `VIOLATION_KINDS` for one step (>= 0).
 
     Works on one env's ``info`` (arrays (n,)) or a vector env's stacked ``infos``
     ((num_envs, n)). Position and velocity: the step's continuous-time extremes
@@ -124,14 +146,14 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
 
     Uses the per-step extremes the env reports in ``info`` (``joint_q_min``,
     ``joint_q_max``, ``joint_dq_abs_max``: this project's envs and
-    :class:`safe_joint_env.envs.AccelerationControl`), so a limit crossed between
+    [`safe_joint_env.envs.AccelerationControl`][safe_joint_env.envs.acceleration_control.AccelerationControl]), so a limit crossed between
     control steps is counted. For envs that don't report them it falls back to the
     step-end state (with a one-time warning). The acceleration checked is the
     realised one where the env reports it (``acc_realised_abs_max``), else the
     command (``acc_command`` minus ``disturbance_w``, or ``shield_acc_applied``); an
     injected ``disturbance_w`` is not counted. A step on which the env reports a
     saturated actuator (``torque_saturated``) is a ``torque`` violation: the commanded
-    acceleration was not realised. See :func:`step_excess`.
+    acceleration was not realised. See `step_excess`.
 
     Put it outermost: ``JointLimitMonitor(JointLimitShield(AccelerationDisturbance(env, ...)))``.
 
@@ -140,9 +162,9 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
     per-joint ``violation_position``, ``violation_velocity``,
     ``violation_acceleration`` (excess in rad, rad/s, rad/s^2; 0 when inside) and
     ``violation_torque`` (1.0 where saturated). At the episode's last step it gets the
-    flat scalars of :data:`EPISODE_KEYS`: steps, steps with any violation, steps per
+    flat scalars of `EPISODE_KEYS`: steps, steps with any violation, steps per
     kind (``episode_violations_<kind>``), largest excess per kind of
-    :data:`EXCESS_KINDS`, shield interventions, the summed cost, the recovery steps
+    `EXCESS_KINDS`, shield interventions, the summed cost, the recovery steps
     (``episode_recovery_steps``: steps on which the shield found some joint outside the
     kernel and used the recovery box, ``info["shield_recovery"]``) and the steps whose
     realised disturbance exceeded the shield's budget
@@ -152,8 +174,8 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         totals: Running counts across episodes: ``steps``, ``violation_steps``,
             ``episodes`` (ended ones, and ones cut short by a reset),
             ``episodes_with_violation``, violating steps per kind of
-            :data:`VIOLATION_KINDS`, ``recovery_steps`` and ``disturbance_over_budget``.
-        max_excess: Largest excess per kind of :data:`EXCESS_KINDS` across episodes.
+            `VIOLATION_KINDS`, ``recovery_steps`` and ``disturbance_over_budget``.
+        max_excess: Largest excess per kind of `EXCESS_KINDS` across episodes.
 
     Args:
         env: The env to monitor.
@@ -180,6 +202,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         gym.Wrapper.__init__(self, env)
         if not (np.isfinite(tol) and tol >= 0):
             raise ValueError(f"Expected tol >= 0, got {tol}")
+        _check_no_monitor_below(env)
         access = resolve_joint_access(
             env, limits=limits, dt=None, state_fn=state_fn, dq_max=dq_max, ddq_max=ddq_max,
             who="JointLimitMonitor", require_dt=False, check_actions=False,
@@ -215,7 +238,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         """Reset the env and the episode counters.
 
         An episode that did not end (a reset before ``terminated``/``truncated``, e.g. by
-        a ``TimeLimit`` put outside the monitor) still counts in :attr:`totals`
+        a ``TimeLimit`` put outside the monitor) still counts in `totals`
         (``episodes``, ``episodes_with_violation``).
         """
         self._close_episode()
@@ -230,7 +253,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         self._closed = True
 
     def excess(self, info: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
-        """Per-joint excess of each kind of :data:`VIOLATION_KINDS` for a step's ``info`` (>= 0)."""
+        """Per-joint excess of each kind of `VIOLATION_KINDS` for a step's ``info`` (>= 0)."""
         self._warn_without_extremes(info)
         return step_excess(info, self.joint_limits, self._read_state)
 
@@ -244,11 +267,11 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
             self._warned = True
 
     def _rows(self, info: dict[str, Any]) -> tuple[Any, Any]:
-        """The step's excess rows in :data:`VIOLATION_KINDS` order, and each row's largest entry.
+        """The step's excess rows in `VIOLATION_KINDS` order, and each row's largest entry.
 
         A NaN excess is +inf (a NaN state is not a safe state). The usual step (per-step
         extremes of shape (n,), no end stops) takes one compiled call,
-        ``_kernel.excess_loop``; anything else :func:`step_excess`, with the same numbers.
+        ``_kernel.excess_loop``; anything else `step_excess`, with the same numbers.
         """
         n = self.joint_limits.n
         if "joint_q_max" in info and "endstop_hit" not in info and "velocity_saturated" not in info:

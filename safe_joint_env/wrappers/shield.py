@@ -51,16 +51,16 @@ LEAN_KEYS: tuple[str, ...] = (
 class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, PassesContractThrough):
     """Keep every joint inside its limits by projecting the commanded acceleration.
 
-    A Gymnasium ``ActionWrapper``: :meth:`action` is the projection (usable on its
+    A Gymnasium ``ActionWrapper``: `action` is the projection (usable on its
     own: ``safe = shield.action(a)`` for the env's current state). Each step reads the
     joint state, computes the box of safe accelerations
-    (:class:`~safe_joint_env.AccelerationBounds`, Alg. 3 with the recovery box outside
+    ([`AccelerationBounds`][safe_joint_env.bounds.AccelerationBounds], Alg. 3 with the recovery box outside
     the kernel), maps the agent's action to a commanded acceleration, projects it into
     the box and passes the result on. The agent keeps the env's action space; its
     action array is never modified.
 
     The env must take joint accelerations: this project's envs,
-    :class:`safe_joint_env.envs.AccelerationControl` (a torque-driven MuJoCo env behind
+    [`safe_joint_env.envs.AccelerationControl`][safe_joint_env.envs.acceleration_control.AccelerationControl] (a torque-driven MuJoCo env behind
     inverse dynamics), or any env with the contract ``joint_limits``, ``dt`` and
     ``joint_state()`` on some level of its wrapper stack. A MuJoCo env without that
     contract (e.g. ``gym.make("Reacher-v5")``, whose actions are torques) is refused with
@@ -95,7 +95,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         bound: ``"paper"`` or ``"multistep"``: which ``max_disturbance`` caps ``w_max``.
         actions_are_accelerations: Opt-in for a MuJoCo env without the joint contract
             whose actions you know to be joint accelerations (the shield cannot check it).
-        info: ``"full"`` (every key below) or ``"lean"``: only :data:`LEAN_KEYS` (and
+        info: ``"full"`` (every key below) or ``"lean"``: only `LEAN_KEYS` (and
             ``disturbance_over_budget``), leaving out the per-step arrays of the box,
             proposal and active constraints that training does not read (the cheaper
             shield for training; the same applied actions).
@@ -104,14 +104,14 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         ``shield_acc_proposed``, ``shield_acc_applied``, ``shield_lower``,
         ``shield_upper`` (rad/s^2); ``shield_action_applied`` (agent units);
         ``shield_active_lower``, ``shield_active_upper`` (int8
-        :class:`~safe_joint_env.Constraint` codes); scalars ``shield_intervened``
+        [`Constraint`][safe_joint_env.bounds.Constraint] codes); scalars ``shield_intervened``
         (bool), ``shield_correction`` (``||applied / ddq_max - clip(proposed / ddq_max, -1, 1)||``),
         ``shield_viable`` (all joints in the kernel), ``shield_recovery`` (some joint
         was outside the kernel, so the recovery box was used), ``shield_invalid_action``
         (bool), ``shield_penalty`` (subtracted from the reward) and ``reward_task`` (the
         reward before it). ``disturbance_over_budget`` (bool) when the stack reports
         the step's realised disturbance (``disturbance_w`` of
-        :class:`AccelerationDisturbance`, ``acc_error_max`` of torque-driven envs):
+        `AccelerationDisturbance`, ``acc_error_max`` of torque-driven envs):
         ``|disturbance_w| + acc_error_max > w_max`` on some joint, i.e. the guarantee
         did not cover this step.
 
@@ -218,6 +218,21 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         self._needs_reset = True
         self._check_command = True  # cross-check the env's acc_command (see _check_executed)
 
+    @property
+    def w_max(self) -> NDArray[np.float64]:
+        """The disturbance bound the box is robust to, rad/s^2, (n,) read-only."""
+        return self.bounds.w_max
+
+    @property
+    def method(self) -> str:
+        """``"viability"`` or ``"naive"``."""
+        return self.bounds.method
+
+    @property
+    def bound(self) -> str:
+        """The disturbance bound ``w_max`` was checked against: ``"paper"`` or ``"multistep"``."""
+        return self.bounds.bound
+
     def _bind_views(self) -> None:
         """Views of the kernel's out rows in ``self._work`` (see ``_common.work_layout``)."""
         n = self.joint_limits.n
@@ -303,7 +318,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
     def action(self, action: ArrayLike) -> NDArray[np.float64]:
         """The projection: the safe action (agent units, shape (n,)) for the current state.
 
-        Same as ``shield(action)[0]``; see :meth:`shield` for the errors.
+        Same as ``shield(action)[0]``; see `shield` for the errors.
         """
         return self._project(action)[0]
 
@@ -378,5 +393,5 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
 
     @staticmethod
     def constraint_names(codes: ArrayLike) -> list[str]:
-        """Names of :class:`~safe_joint_env.Constraint` codes, e.g. from ``shield_active_upper``."""
+        """Names of [`Constraint`][safe_joint_env.bounds.Constraint] codes, e.g. from ``shield_active_upper``."""
         return [Constraint(int(c)).name.lower() for c in np.asarray(codes).reshape(-1)]

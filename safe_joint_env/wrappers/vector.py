@@ -46,7 +46,7 @@ def _refuse_state_dependent_maps(env: Any, who: str) -> None:
     """ValueError when the sub-envs map actions to accelerations through their state.
 
     (This project's PD and velocity action modes: the linear map would project the wrong
-    quantity. A per-env :class:`JointLimitShield` finds those maps itself.)
+    quantity. A per-env `JointLimitShield` finds those maps itself.)
     """
     try:
         flags = env.get_attr("action_map_state_dependent")
@@ -65,7 +65,7 @@ def _refuse_state_dependent_maps(env: Any, who: str) -> None:
 
 
 class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
-    """:class:`JointLimitShield` for a whole ``VectorEnv``, computing every box in one call.
+    """`JointLimitShield` for a whole ``VectorEnv``, computing every box in one call.
 
     Gives exactly the per-env shield's applied actions (the same elementwise kernel on
     a ``(num_envs, n)`` batch). Takes the per-env shield's arguments. The sub-envs are
@@ -73,7 +73,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
     ``dt``, ``joint_state()``) on any level of each sub-env's stack, or a MuJoCo model
     with ``dq_max``/``ddq_max`` (and ``actions_are_accelerations=True``: MuJoCo envs
     without the contract are refused with a ``TypeError`` naming
-    :class:`safe_joint_env.envs.AccelerationControl`), or explicit ``limits``, ``dt`` and
+    [`safe_joint_env.envs.AccelerationControl`][safe_joint_env.envs.acceleration_control.AccelerationControl]), or explicit ``limits``, ``dt`` and
     a batched ``state_fn``. A ``SyncVectorEnv`` is read directly (live views where the
     envs offer them); other vector envs through ``get_attr``/``call("joint_state")``.
 
@@ -83,28 +83,28 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
 
     Args:
         env: The vector env.
-        limits: As for :class:`JointLimitShield`.
-        dt: As for :class:`JointLimitShield`.
-        w_max: As for :class:`JointLimitShield`.
-        method: As for :class:`JointLimitShield`.
-        projection: As for :class:`JointLimitShield`.
-        dq_max: As for :class:`JointLimitShield`.
-        ddq_max: As for :class:`JointLimitShield`.
-        intervention_penalty: As for :class:`JointLimitShield`.
-        on_invalid_action: As for :class:`JointLimitShield`.
-        bound: As for :class:`JointLimitShield`.
-        actions_are_accelerations: As for :class:`JointLimitShield`.
-        info: As for :class:`JointLimitShield`.
+        limits: As for `JointLimitShield`.
+        dt: As for `JointLimitShield`.
+        w_max: As for `JointLimitShield`.
+        method: As for `JointLimitShield`.
+        projection: As for `JointLimitShield`.
+        dq_max: As for `JointLimitShield`.
+        ddq_max: As for `JointLimitShield`.
+        intervention_penalty: As for `JointLimitShield`.
+        on_invalid_action: As for `JointLimitShield`.
+        bound: As for `JointLimitShield`.
+        actions_are_accelerations: As for `JointLimitShield`.
+        info: As for `JointLimitShield`.
         state_fn: ``state_fn(vector_env) -> (q, dq)``, each of shape ``(num_envs, n)``,
             for sub-envs the shield cannot read (checked at reset).
-        action_to_acc: As for :class:`JointLimitShield`, applied to the
+        action_to_acc: As for `JointLimitShield`, applied to the
             whole batch ``(num_envs, n)`` (elementwise maps work unchanged).
-        acc_to_action: As for :class:`JointLimitShield`, applied to the
+        acc_to_action: As for `JointLimitShield`, applied to the
             whole batch ``(num_envs, n)`` (elementwise maps work unchanged).
 
     Raises:
         TypeError: not a Box action space; a MuJoCo sub-env without the contract.
-        ValueError: as for :class:`JointLimitShield`; sub-envs with different limits or dt.
+        ValueError: as for `JointLimitShield`; sub-envs with different limits or dt.
     """
 
     def __init__(
@@ -506,19 +506,19 @@ _MONITOR_KEYS: tuple[str, ...] = (
 
 
 class VectorJointLimitMonitor(VectorWrapper, gym.utils.RecordConstructorArgs):
-    """:class:`JointLimitMonitor` for a ``VectorEnv``: the same counts, per sub-env.
+    """`JointLimitMonitor` for a ``VectorEnv``: the same counts, per sub-env.
 
     Put it outermost: ``VectorJointLimitMonitor(VectorJointLimitShield(vec_env))``. Each
     step's ``infos`` get ``cost`` (num_envs,) and ``violation_<kind>`` (num_envs, n)
     for the sub-envs that really stepped (Gymnasium's ``_key`` masks; the reset step of
     ``NEXT_STEP`` autoreset is not a step). When a sub-env's episode ends, the keys of
-    :data:`EPISODE_KEYS` hold its episode summary (masked to the sub-envs that ended).
+    `EPISODE_KEYS` hold its episode summary (masked to the sub-envs that ended).
     ``SAME_STEP`` autoreset is handled (the ended sub-envs' step info is read from
     ``final_info``).
 
     Attributes:
-        totals: Running counts summed over sub-envs, as :attr:`JointLimitMonitor.totals`.
-        max_excess: Largest excess per kind of :data:`EXCESS_KINDS`.
+        totals: Running counts summed over sub-envs, as `JointLimitMonitor.totals`.
+        max_excess: Largest excess per kind of `EXCESS_KINDS`.
 
     Args:
         env: The vector env.
@@ -574,8 +574,8 @@ class VectorJointLimitMonitor(VectorWrapper, gym.utils.RecordConstructorArgs):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset all sub-envs and their episode counters.
 
-        Episodes cut short by the reset still count in :attr:`totals` (``episodes``,
-        ``episodes_with_violation``), as in :class:`JointLimitMonitor`.
+        Episodes cut short by the reset still count in `totals` (``episodes``,
+        ``episodes_with_violation``), as in `JointLimitMonitor`.
         """
         cut = self._ep["episode_steps"] > 0
         self.totals["episodes"] += int(cut.sum())

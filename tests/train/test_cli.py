@@ -222,7 +222,7 @@ def test_help_shows_the_defaults(capsys):
     code, out, _ = in_process(["train", "--help"], capsys)
     assert code == 0
     flat = " ".join(out.split())
-    for text in ("--algo {ppo,sac} SB3 algorithm (default: ppo)", "(default: SafeJoint/PlanarReach-v0)",
+    for text in ("--algo {ppo,sac,td3} SB3 algorithm (default: ppo)", "(default: SafeJoint/PlanarReach-v0)",
                  "(default: robust)", "(default: uniform)", "(default: kinematic)", "(default: 1.0)"):  # fmt: skip
         assert text in flat, text
     code, out, _ = in_process(["compare", "--help"], capsys)

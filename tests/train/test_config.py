@@ -41,7 +41,7 @@ def test_resolved_merges_file_overrides_and_cli():
 @pytest.mark.parametrize(
     ("kw", "msg"),
     [
-        ({"algo": "td3"}, "algo to be one of"),
+        ({"algo": "a2c"}, "algo to be one of"),
         ({"shield": "magic"}, "shield to be one of"),
         ({"disturbance": "pink"}, "disturbance to be one of"),
         ({"dynamics": "pd"}, "dynamics to be one of"),

@@ -101,8 +101,12 @@ def test_a_users_registered_torque_env_trains_with_the_robust_shield(user_dir):
     assert "violations_torque_per_episode" in m["eval"]
     # Evaluation picks the run's module, env kwargs and calibrated budget from the folder.
     res = run(user_dir, "evaluate", "--model", str(d / "model.zip"), "--episodes", "1",
-              "--disturbance", "adversarial")  # fmt: skip
-    ev = json.loads(res.stdout.replace("NaN", "null"))["eval"]
+              "--disturbance", "adversarial", check=False)  # fmt: skip
+    assert res.returncode == 2 and "add --gym-packages tmpmod" in res.stderr  # not imported
+    res = run(user_dir, "evaluate", "--model", str(d / "model.zip"), "--episodes", "1",
+              "--disturbance", "adversarial", "--gym-packages", "tmpmod")  # fmt: skip
+    assert "NaN" not in res.stdout  # strict JSON: null where there is no number
+    ev = json.loads(res.stdout)["eval"]
     assert ev["steps"] == 40 and ev["violation_episode_rate"] == 0.0
 
 

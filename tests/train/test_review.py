@@ -291,7 +291,7 @@ def _record(**changes):
     "changes",
     [
         {"eval__return_mean": "abc"},  # ValueError in summarize before
-        {"eval__cost_rate": None},  # TypeError
+        {"eval__cost_rate": [1.0]},  # not a number (null is one: strict JSON's NaN)
         {"config__alpha": [1]},  # unhashable
         {"config__env_id": 5},  # sort of int and str
         {"config__shield": None},

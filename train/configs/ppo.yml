@@ -11,8 +11,8 @@
 # (one seed each, while tuning): PlanarReach 150k steps 0.84 (0.84 with 8 envs x 256 and
 # lr 1e-3; 0.60 with the previous file's 4 x 512, lr 3e-4, gamma 0.99), PandaReach
 # 200k steps 0.60 on its redesigned targets. The committed sweep has the figures over seeds.
+# policy: picked from the observation space (MlpPolicy; MultiInputPolicy for a Dict)
 default:
-  policy: MlpPolicy
   n_envs: 4
   n_timesteps: 100000
   n_steps: 512

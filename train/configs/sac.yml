@@ -7,8 +7,8 @@
 # with HER on the goal observation (observation: goal, MultiInputPolicy,
 # replay_buffer_class: HerReplayBuffer, n_sampled_goal 4, future) 0.70 / 0.90 at 20k
 # (with 1 env and batches of 256, about 110-150 steps/s on one core of this machine).
+# policy: picked from the observation space (MlpPolicy; MultiInputPolicy for a Dict)
 default:
-  policy: MlpPolicy
   n_envs: 1
   n_timesteps: 30000
   learning_starts: 1000

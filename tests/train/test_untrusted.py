@@ -1,0 +1,157 @@
+"""Untrusted run folders and model files: nothing in them runs code or redirects a write.
+
+Each test builds the tampered file itself: a plain JSON ``env`` id in model.zip's
+``data`` (SB3's load hands it to ``gym.make``, which imports the id's module), a
+``gym_packages`` list in config.yaml, and run files planted as symbolic links.
+"""
+
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import pytest
+import yaml
+from safe_joint_env.train.cli import main
+from safe_joint_env.train.run import RUN_FILES, write_json_atomic
+
+PLANTED = """
+import pathlib
+pathlib.Path({marker!r}).write_text("ran")
+import gymnasium as gym
+gym.register(id="Nothing-v0", entry_point="gymnasium.envs.classic_control:CartPoleEnv")
+"""
+
+
+def _copy_run(tiny_run, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(tiny_run, d)
+    return d
+
+
+def _set_data(model: pathlib.Path, **entries):
+    with zipfile.ZipFile(model) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    data = json.loads(members["data"])
+    data.update(entries)
+    members["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(model, "w") as z:
+        for n, b in members.items():
+            z.writestr(n, b)
+
+
+def test_an_env_id_in_the_model_file_is_never_imported(tiny_run, tmp_path, monkeypatch, capsys):
+    d = _copy_run(tiny_run, tmp_path)
+    marker = tmp_path / "marker"
+    (d / "plantedmod_a1.py").write_text(PLANTED.format(marker=str(marker)))
+    _set_data(d / "model.zip", env="plantedmod_a1:Nothing-v0")
+    monkeypatch.syspath_prepend(str(d))  # as `python -m` run from the folder would
+    monkeypatch.chdir(d)
+    assert main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"]) == 0
+    assert not marker.exists()
+    assert "plantedmod_a1" not in sys.modules
+    assert json.loads(capsys.readouterr().out)["eval"]["episodes"] == 1
+
+
+def test_allocation_sizes_in_the_model_file_are_not_used(tiny_run, tmp_path, capsys):
+    d = _copy_run(tiny_run, tmp_path)
+    _set_data(d / "model.zip", n_steps=10**13, n_envs=10**9, buffer_size=10**13)
+    assert main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"]) == 0
+
+
+def test_gym_packages_named_by_the_run_folder_are_imported_only_when_named(
+    tiny_run, tmp_path, monkeypatch, capsys
+):
+    d = _copy_run(tiny_run, tmp_path)
+    marker = tmp_path / "marker"
+    (d / "evilpkg_b2.py").write_text(PLANTED.format(marker=str(marker)))
+    cfg = yaml.safe_load((d / "config.yaml").read_text())
+    cfg["gym_packages"] = ["evilpkg_b2"]
+    (d / "config.yaml").write_text(yaml.safe_dump(cfg))
+    monkeypatch.syspath_prepend(str(d))
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1
+    assert "add --gym-packages evilpkg_b2" in err
+    assert not marker.exists() and "evilpkg_b2" not in sys.modules
+    # named on the command line: the user's choice, imported
+    rc = main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1",
+               "--gym-packages", "evilpkg_b2"])  # fmt: skip
+    assert rc == 0 and marker.read_text() == "ran"
+
+
+def test_the_console_script_and_python_m_do_not_let_the_folder_shadow_modules(tiny_run, tmp_path):
+    """Modules the CLI imports after it starts come from the installation, not the folder.
+
+    (``python -m`` itself imports ``safe_joint_env`` and numba, which imports ``yaml``,
+    before any of the CLI's code runs: from an untrusted folder, use the console script,
+    whose ``sys.path`` never holds the folder; docs/training.md says so.)
+    """
+    script = pathlib.Path(sys.executable).with_name("safe-joint-env")
+    args = ["evaluate", "--model", str(tiny_run / "model.zip"), "--episodes", "1"]
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    for cmd, names in (
+        ([str(script)], ("yaml", "stable_baselines3", "torch")),
+        ([sys.executable, "-m", "safe_joint_env.train"], ("stable_baselines3", "torch")),
+    ):
+        folder = tmp_path / cmd[-1].replace("/", "_")
+        folder.mkdir()
+        for name in names:
+            (folder / f"{name}.py").write_text(
+                f"import pathlib; pathlib.Path({str(folder / name)!r}).touch()\n"
+            )
+        out = subprocess.run([*cmd, *args], cwd=folder, capture_output=True, text=True,
+                             timeout=300, env=env)  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        assert [n for n in names if (folder / n).exists()] == []
+
+
+TRAIN = ["train", "--env", "SafeJoint/SingleJoint-v0", "--timesteps", "64", "--n-envs", "1",
+         "--eval-episodes", "0", "--no-progress", "--hyperparams", "n_steps=64", "batch_size=32",
+         "n_epochs=1"]  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["config.yaml", "command.txt", "progress.csv", "metrics.json"])
+def test_train_refuses_a_run_file_planted_as_a_link(tmp_path, capsys, name):
+    out = tmp_path / "run"
+    out.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    (out / name).symlink_to(victim)
+    with pytest.raises(SystemExit) as exc:
+        main([*TRAIN, "--out", str(out)])
+    assert exc.value.code == 2
+    assert "symbolic link" in capsys.readouterr().err
+    assert victim.read_text() == "precious"
+
+
+def test_every_run_file_is_checked_and_writers_replace_links_never_follow(tmp_path):
+    assert {"config.yaml", "command.txt", "progress.csv", "metrics.json", "monitor"} <= set(
+        RUN_FILES
+    )
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    (tmp_path / "metrics.json").symlink_to(victim)
+    from safe_joint_env.train.config import ConfigError
+
+    with pytest.raises(ConfigError, match="symbolic link"):
+        write_json_atomic(tmp_path / "metrics.json", {"a": 1})
+    os.unlink(tmp_path / "metrics.json")
+    write_json_atomic(tmp_path / "metrics.json", {"a": float("nan")})
+    assert json.loads((tmp_path / "metrics.json").read_text()) == {"a": None}  # strict JSON
+    assert victim.read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "victim.txt"]
+
+
+def test_a_run_folder_that_is_a_link_is_refused(tmp_path, capsys):
+    real = tmp_path / "elsewhere"
+    real.mkdir()
+    (tmp_path / "run").symlink_to(real)
+    with pytest.raises(SystemExit):
+        main([*TRAIN, "--out", str(tmp_path / "run")])
+    assert "symbolic link" in capsys.readouterr().err
+    assert list(real.iterdir()) == []

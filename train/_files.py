@@ -1,0 +1,52 @@
+"""Writing run files without following planted links.
+
+A run folder may come from elsewhere (a copied sweep, a resumed ``compare``): a file in
+it planted as a symbolic link must not redirect a write to a file outside. Every run
+file is written by creating a new file in the run folder (``mkstemp``: ``O_EXCL``, never
+follows a link) and renaming it over the old name (``os.replace`` replaces a link
+itself, not its target); a link where a run file or folder belongs is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import tempfile
+
+from safe_joint_env.train.config import ConfigError
+
+__all__ = ["refuse_links", "write_bytes_atomic", "write_text_atomic"]
+
+
+def refuse_links(folder: pathlib.Path, names: tuple[str, ...]) -> None:
+    """Raise `ConfigError` when ``folder`` or one of ``folder/name`` is a symlink."""
+    if folder.is_symlink():
+        raise ConfigError(f"Refusing to write a run into {folder}: it is a symbolic link")
+    for name in names:
+        path = folder / name
+        if path.is_symlink():
+            raise ConfigError(
+                f"Refusing to write {path}: it is a symbolic link (to {os.readlink(path)}); "
+                "remove it or use another --out"
+            )
+
+
+def write_bytes_atomic(path: pathlib.Path, data: bytes) -> None:
+    """Write ``data`` to ``path``: a new file beside it, flushed, then renamed over it."""
+    path = pathlib.Path(path)
+    refuse_links(path.parent, (path.name,))
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+
+
+def write_text_atomic(path: pathlib.Path, text: str) -> None:
+    """`write_bytes_atomic` for UTF-8 text."""
+    write_bytes_atomic(path, text.encode())
