@@ -23,7 +23,7 @@ plugins:
   - mkdocstrings:
       handlers:
         python:
-          paths: [.]
+          paths: [docs/.build-src]
           options:
             docstring_style: google
             show_source: false

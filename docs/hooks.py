@@ -1,9 +1,31 @@
-"""MkDocs hook: the command-line reference from the CLI's argparse parsers."""
+"""MkDocs hooks: the package tree for the API pages, and the CLI reference from its parsers."""
 
 from __future__ import annotations
 
 import argparse
+import pathlib
+import shutil
 from typing import Any
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+#: The installed layout (``envs/`` and ``train/`` are ``safe_joint_env.envs``/``.train``) as
+#: links, so that mkdocstrings' static analysis finds every module (mkdocs.yml ``paths``).
+SRC = ROOT / "docs" / ".build-src"
+
+
+def on_config(config: Any, **_: Any) -> Any:
+    """Lay out ``docs/.build-src/safe_joint_env`` as the package installs."""
+    pkg = SRC / "safe_joint_env"
+    if SRC.exists():
+        shutil.rmtree(SRC)
+    pkg.mkdir(parents=True)
+    for entry in (ROOT / "safe_joint_env").iterdir():
+        if entry.name != "__pycache__":
+            (pkg / entry.name).symlink_to(entry)
+    for name in ("envs", "train"):
+        (pkg / name).symlink_to(ROOT / name)
+    return config
+
 
 MARKER = "<!-- cli-reference -->"
 

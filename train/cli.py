@@ -298,14 +298,14 @@ def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
     Raises:
         ConfigError: the file is unreadable, not YAML, or not a mapping.
     """
-    import yaml
+    from safe_joint_env.train.config import read_yaml
 
     cfg_path = model_path.parent / "config.yaml"
     if not cfg_path.is_file():
         return {}
     try:
-        data = yaml.safe_load(cfg_path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        data = read_yaml(cfg_path)
+    except OSError as exc:
         raise ConfigError(f"Cannot read {cfg_path}: {' '.join(str(exc).split())}") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"Expected {cfg_path} to hold a mapping, got {type(data).__name__}")

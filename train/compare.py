@@ -440,10 +440,17 @@ def _curves(
             for r in rows
             if r.get(column) not in (None, "")
         ]
-        if len(pts) >= 2:
+        if pts:
             series.append(np.array(pts))
     if not series:
         return None
+    if min(len(s) for s in series) < 2:  # a short run: its last logged point per seed
+        last = np.array([s[-1] for s in series])
+        return (
+            last[:1, 0],
+            last[:, 1].mean(keepdims=True),
+            (last[:, 1].std(ddof=1, keepdims=True) if len(last) > 1 else np.zeros(1)),
+        )
     x_max = min(s[-1, 0] for s in series)
     grid = np.linspace(max(s[0, 0] for s in series), x_max, 50)
     ys = np.stack([np.interp(grid, s[:, 0], s[:, 1]) for s in series])
@@ -464,6 +471,7 @@ def _steps_formatter() -> Any:
 
 #: Eval bar panels: (metric, y label, title, is a fraction, number format).
 EVAL_PANELS = (
+    ("eval_success_rate", "share of episodes", "success (final step)", True, ".2f"),
     ("eval_violation_episode_rate", "share of episodes", "episodes with a violation", True, ".2f"),
     ("eval_cost_rate", "violating steps / steps", "cost rate", True, ".3f"),
     ("eval_return_mean", "episode return", "return", False, ".1f"),
@@ -482,9 +490,10 @@ CURVE_PANELS = (
 def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
     """PNG figures in ``out``: learning curves (return, cumulative violations) and eval bars.
 
-    One colour per shield in every figure ([`safe_joint_env.plotting.shield_color`][safe_joint_env.plotting.shield_color]).
-    A learning-curve panel without two logged points for any shield (a short run) is left
-    out, and the figure too when no panel has data.
+    Titles say how many seeds ran: error bars and bands (std over seeds) are drawn only
+    for more than one. One colour per shield in every figure ([`safe_joint_env.plotting.shield_color`][safe_joint_env.plotting.shield_color]).
+    A run too short for two logged points shows its one point per shield (a marker); a
+    panel no run logged is left out, and the learning-curve figure only when none logged.
     """
     import matplotlib
 
@@ -517,7 +526,8 @@ def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
             )
             for ax, (_, ylabel, title, curves) in zip(axes[0], panels, strict=True):
                 for shield, (x, m, s) in curves.items():
-                    ax.plot(x, m, color=shield_color(shield), label=shield, lw=1.6)
+                    ax.plot(x, m, color=shield_color(shield), label=shield, lw=1.6,
+                            marker="o" if len(x) == 1 else None)  # fmt: skip
                     if np.isfinite(s).all() and s.any():
                         ax.fill_between(
                             x, m - s, m + s, color=shield_color(shield), alpha=0.18, lw=0
@@ -528,7 +538,9 @@ def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
             axes[0][-1].legend(
                 title="shield", loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0
             )
-            fig.suptitle(f"{algo.upper()} {env_id}: learning curves (mean ± std over seeds)")
+            n_seeds = max(len({r["seed"] for r in sub if r["shield"] == s}) for s in shields)
+            spread = f"{n_seeds} seeds, mean ± std" if n_seeds > 1 else "1 seed"
+            fig.suptitle(f"{algo.upper()} {env_id}: learning curves ({spread})")
             fig.tight_layout()
             path = out / f"learning_curves_{name}.png"
             fig.savefig(path, dpi=110)
@@ -538,12 +550,16 @@ def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
         summ = summarize(sub)
         labels = [s["shield"] for s in summ]
         fig, axes = plt.subplots(1, len(EVAL_PANELS), figsize=(3.4 * len(EVAL_PANELS), 3.6))
-        for ax, (m, ylabel, title, fraction, fmt) in zip(axes, EVAL_PANELS, strict=True):
-            bar_chart(ax, labels, [s[m + "_mean"] for s in summ], [s[m + "_std"] for s in summ],
-                      fraction=fraction, ylabel=ylabel, title=title, fmt=fmt)  # fmt: skip
         seeds = sorted({s["seeds"] for s in summ})
-        fig.suptitle(f"{algo.upper()} {env_id}: evaluation ({'/'.join(map(str, seeds))} seed(s); "
-                     "error bars: std over seeds)")  # fmt: skip
+        many = max(seeds) > 1
+        for ax, (m, ylabel, title, fraction, fmt) in zip(axes, EVAL_PANELS, strict=True):
+            stds = [s[m + "_std"] for s in summ] if many else None
+            bar_chart(ax, labels, [s[m + "_mean"] for s in summ], stds,
+                      fraction=fraction, ylabel=ylabel, title=title, fmt=fmt)  # fmt: skip
+        what = (
+            f"{'/'.join(map(str, seeds))} seeds; error bars: std over seeds" if many else "1 seed"
+        )
+        fig.suptitle(f"{algo.upper()} {env_id}: evaluation ({what})")
         fig.tight_layout()
         path = out / f"eval_bars_{name}.png"
         fig.savefig(path, dpi=110)

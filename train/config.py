@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import os
 import pathlib
 import re
 from collections.abc import Mapping, Sequence
@@ -35,7 +36,9 @@ __all__ = [
     "import_gym_packages",
     "load_adapter",
     "load_hyperparams",
+    "load_yaml_text",
     "parse_overrides",
+    "read_yaml",
 ]
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parent / "configs"
@@ -111,6 +114,81 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 class ConfigError(ValueError):
     """A configuration file or option is malformed."""
+
+
+#: Limits of a YAML file this package reads: its size, and its node count with every
+#: alias expanded (an alias bomb builds a small graph that expands exponentially).
+YAML_MAX_BYTES = 4 * 2**20
+YAML_MAX_NODES = 200_000
+
+
+def read_yaml(path: str | os.PathLike[str]) -> Any:
+    """``yaml.safe_load`` of a file, refusing one too large or expanding past the limits.
+
+    Raises:
+        ConfigError: unreadable, not YAML, larger than ``YAML_MAX_BYTES``, or more than
+            ``YAML_MAX_NODES`` nodes once its aliases are expanded.
+        FileNotFoundError: no such file (callers decide what a missing file means).
+    """
+    path = pathlib.Path(path)
+    try:
+        size = path.stat().st_size
+        if size > YAML_MAX_BYTES:
+            raise ConfigError(f"Refusing {path}: {size} bytes, more than {YAML_MAX_BYTES}")
+        with open(path, "rb") as f:
+            text = f.read(YAML_MAX_BYTES + 1).decode()
+        return load_yaml_text(text, str(path))
+    except FileNotFoundError:
+        raise
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"Cannot read {path}: {' '.join(str(exc).split())}") from exc
+
+
+def load_yaml_text(text: str, source: str = "the YAML text") -> Any:
+    """``yaml.safe_load(text)`` with the size and alias-expansion limits of `read_yaml`."""
+    if len(text) > YAML_MAX_BYTES:
+        raise ConfigError(f"Refusing {source}: more than {YAML_MAX_BYTES} characters")
+    try:
+        loader = yaml.SafeLoader(text)
+        try:
+            node = loader.get_single_node()
+            if node is None:
+                return None
+            _check_expansion(node, source)
+            return loader.construct_document(node)
+        finally:
+            loader.dispose()
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"Cannot read {source}: {' '.join(str(exc).split())}") from exc
+    except RecursionError as exc:
+        raise ConfigError(f"Cannot read {source}: nested too deeply") from exc
+
+
+def _check_expansion(root: yaml.Node, source: str) -> None:
+    """Refuse a node graph whose expansion (aliases copied out) has too many nodes."""
+    sizes: dict[int, int] = {}
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        if id(node) in sizes:
+            continue
+        if isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        elif isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        else:
+            children = []
+        if not done:
+            stack.append((node, True))
+            stack.extend((c, False) for c in children if id(c) not in sizes)
+            continue
+        total = 1 + sum(sizes.get(id(c), 1) for c in children)
+        if total > YAML_MAX_NODES:
+            raise ConfigError(
+                f"Refusing {source}: more than {YAML_MAX_NODES} nodes once its aliases are "
+                "expanded (an alias bomb?)"
+            )
+        sizes[id(node)] = total
 
 
 _SPACES: dict[str, Any] = {}
@@ -276,8 +354,8 @@ def load_adapter(env_id: str, path: str | pathlib.Path | None = None) -> dict[st
     default = path is None
     path = pathlib.Path(path) if path is not None else CONFIG_DIR / "adapters.yml"
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        data = read_yaml(path) or {}
+    except (OSError, ConfigError) as exc:
         if default and isinstance(exc, FileNotFoundError):
             return None
         raise ConfigError(
@@ -365,8 +443,8 @@ def load_hyperparams(
         raise ConfigError(f"Expected algo to be one of {ALGOS}, got {algo!r}")
     path = pathlib.Path(path) if path is not None else CONFIG_DIR / f"{algo}.yml"
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        data = read_yaml(path)
+    except (OSError, ConfigError) as exc:
         raise ConfigError(f"Cannot read hyperparameters from {path}: {exc}") from exc
     if not isinstance(data, Mapping):
         raise ConfigError(
@@ -435,8 +513,8 @@ def parse_overrides(
         if key in out:
             raise ConfigError(f"{option} gives {key!r} twice")
         try:
-            out[key] = _floats(yaml.safe_load(value))
-        except yaml.YAMLError as exc:
+            out[key] = _floats(load_yaml_text(value, f"{option} {key}"))
+        except ConfigError as exc:
             raise ConfigError(f"Cannot parse the value of {key!r}: {exc}") from exc
     _check_reserved(out, option, reserved)
     return out

@@ -123,9 +123,12 @@ def read_model_data(path: str | os.PathLike[str]) -> dict[str, Any]:
                 raise ConfigError(
                     f"{path} is not an SB3 model (no 'data' and 'policy.pth' entries)"
                 )
+            _check_members(path, archive)
             data = json.loads(archive.read("data").decode())
     except zipfile.BadZipFile as exc:
         raise ConfigError(f"{path} is not a zip file (an SB3 model.zip): {exc}") from exc
+    except RecursionError as exc:
+        raise ConfigError(f"Cannot read the model {path}: its 'data' is nested too deeply") from exc
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise
@@ -133,6 +136,33 @@ def read_model_data(path: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: its 'data' entry is not a JSON object")
     return data
+
+
+#: Largest uncompressed size of a model.zip member SB3 reads (``data`` is JSON text; the
+#: weights of the networks this package trains are a few MB), and of the whole archive.
+MAX_DATA_BYTES = 16 * 2**20
+MAX_MEMBER_BYTES = 512 * 2**20
+MAX_MEMBERS = 64
+
+
+def _check_members(path: pathlib.Path, archive: zipfile.ZipFile) -> None:
+    """Refuse a zip whose members would not fit the limits once decompressed (a zip bomb)."""
+    infos = archive.infolist()
+    if len(infos) > MAX_MEMBERS:
+        raise ConfigError(f"The model {path} has {len(infos)} members, more than {MAX_MEMBERS}")
+    total = 0
+    for info in infos:
+        limit = MAX_DATA_BYTES if info.filename == "data" else MAX_MEMBER_BYTES
+        if info.file_size > limit:
+            raise ConfigError(
+                f"The model {path} has a member {info.filename!r} of {info.file_size} bytes "
+                f"uncompressed, more than {limit}: refusing to read it"
+            )
+        total += info.file_size
+    if total > MAX_MEMBER_BYTES:
+        raise ConfigError(
+            f"The model {path} holds {total} bytes uncompressed, more than {MAX_MEMBER_BYTES}"
+        )
 
 
 def _pickled(entry: Any) -> bool:
@@ -248,7 +278,7 @@ def load_model(
 
         custom["lr_schedule"] = FloatSchedule(float(trusted["learning_rate"]) or 0.0)
     try:
-        return cls.load(path, env=None, device="cpu", custom_objects=custom)
+        model = cls.load(path, env=None, device="cpu", custom_objects=custom)
     except pickle.UnpicklingError as exc:  # torch.load(weights_only=True) refused an object
         text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()  # torch's bold markup
         first = text.splitlines()[0] if text else repr(exc)
@@ -261,3 +291,27 @@ def load_model(
         IndexError, EOFError, zipfile.BadZipFile,
     ) as exc:  # fmt: skip
         raise ConfigError(f"Cannot load the model {path} as {cls.__name__}: {exc}") from exc
+    _check_torch_variables(path, model)
+    return model
+
+
+def _check_torch_variables(path: pathlib.Path, model: Any) -> None:
+    """SB3 copies the file's extra tensors (SAC's ``log_ent_coef``) in without a shape check.
+
+    Each must have the shape of the attribute it replaces in a model built from the
+    trusted settings (SAC: one element), else the first prediction fails far from the
+    file that caused it.
+    """
+    import torch
+
+    for name in model._get_torch_save_params()[1]:
+        value = model
+        for part in name.split("."):
+            value = getattr(value, part, None)
+        if isinstance(value, torch.Tensor) and (value.ndim > 1 or value.numel() != 1):
+            raise ConfigError(
+                f"The model {path} sets {name} to a tensor of shape {tuple(value.shape)}; "
+                f"{type(model).__name__} expects one element"
+            )
+        if isinstance(value, torch.Tensor) and not torch.isfinite(value).all():
+            raise ConfigError(f"The model {path} sets {name} to a non-finite value")

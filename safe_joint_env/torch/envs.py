@@ -80,7 +80,8 @@ class TorchDoubleIntegratorEnv(VectorEnv):
             (clipped into ``[-w_max, w_max]``).
         init_w_max: Start states are sampled in the robust kernel for this disturbance
             bound (default ``w_max``): every start state is viable.
-        device, dtype: Where and in which precision the state lives.
+        device: Where the state lives.
+        dtype: The state's precision.
         seed: Seed of the env's torch generator.
         tol: Excess (rad or rad/s) counted as a violation, as for
             [`JointLimitMonitor`][safe_joint_env.wrappers.monitor.JointLimitMonitor] (float rounding is ignored); 0

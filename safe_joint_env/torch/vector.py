@@ -43,8 +43,11 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
 
     Args:
         env: A vector env with a Box action space of shape ``(n,)`` per sub-env.
-        limits, dt: The joint limits and control period (default: the env's).
-        w_max, method, bound: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
+        limits: The joint limits (default: the env's).
+        dt: The control period, s (default: the env's).
+        w_max: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
+        method: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
+        bound: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
         dtype: Precision of the box (default: the env's ``dtype`` or float32).
         state_fn: ``state_fn(env) -> (q, dq)`` when the env has no ``joint_state()``.
 

@@ -648,16 +648,50 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
     shield's ``w_max`` (+ rounding slack), rad/s^2, shape (..., n).
 
     Returns:
-        None when neither key is in ``info``; else True when some joint exceeds ``budget``.
+        None when neither key is in ``info``; else True when some joint exceeds ``budget``
+        or a measurement cannot be trusted (fails closed): a non-finite ``disturbance_w``,
+        a non-finite or negative ``acc_error_max``.
+
+    Raises:
+        ValueError: a key holds something other than numbers, or a shape that does not
+            broadcast to the budget's (both named).
     """
     w = info.get("disturbance_w")
     e = info.get("acc_error_max")
     if w is None and e is None:
         return None
-    r = np.abs(np.asarray(w, dtype=np.float64)) if w is not None else 0.0
-    if e is not None:
-        r = r + np.asarray(e, dtype=np.float64)
-    return bool(np.any(r > budget))
+    r = np.zeros(np.shape(budget))
+    bad = False
+    for key, value in (("disturbance_w", w), ("acc_error_max", e)):
+        if value is None:
+            continue
+        a = measurement(info, key, np.shape(budget))
+        bad = bad or not np.isfinite(a).all() or (key == "acc_error_max" and bool((a < 0).any()))
+        r = r + (np.abs(a) if key == "disturbance_w" else a)
+    return bool(bad or np.any(r > budget))
+
+
+def measurement(
+    info: dict[str, Any], key: str, shape: tuple[int, ...] | None = None
+) -> NDArray[np.float64]:
+    """``info[key]`` as float64 (broadcastable to ``shape`` if given), or a ValueError naming the key."""
+    value = info[key]
+    try:
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "biuf":  # strings, objects, None: not a measurement
+            raise TypeError(raw.dtype)
+        a = raw.astype(np.float64, copy=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"Expected info[{key!r}] to be numbers, got {value!r}") from exc
+    if shape is None:
+        return a
+    try:
+        np.broadcast_shapes(a.shape, shape)
+    except ValueError:
+        raise ValueError(
+            f"Expected info[{key!r}] to have shape {shape} (or broadcast to it), got {a.shape}"
+        ) from None
+    return a
 
 
 # ----------------------------------------------------------------- one env's shield step

@@ -12,7 +12,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env import _kernel
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import PassesContractThrough, StateFn, resolve_joint_access
+from safe_joint_env.wrappers._common import (
+    PassesContractThrough,
+    StateFn,
+    measurement,
+    resolve_joint_access,
+)
 
 __all__ = ["EPISODE_KEYS", "EXCESS_KINDS", "VIOLATION_KINDS", "JointLimitMonitor", "step_excess"]
 
@@ -49,6 +54,26 @@ _F64 = np.dtype(np.float64)
 #: Excess recorded for a violation whose size the env does not report (an end-stop hit at
 #: zero speed, a saturated drive): above any monitor tolerance below 1e-6.
 _MARK = 1e-6
+
+
+#: The info keys the monitor reads as numbers (checked by name when one is malformed).
+_NUMERIC_KEYS = (
+    "joint_q_min", "joint_q_max", "joint_dq_abs_max", "acc_realised_abs_max", "acc_command",
+    "shield_acc_applied", "disturbance_w", "acc_error_max", "endstop_impact_speed",
+)  # fmt: skip
+
+
+def _floats(info: dict[str, Any], key: str) -> NDArray[np.float64]:
+    """``info[key]`` as float64: a float64 array as it is, anything else checked (named)."""
+    x = info[key]
+    return x if type(x) is np.ndarray and x.dtype is _F64 else measurement(info, key)
+
+
+def _name_bad_key(info: dict[str, Any], n: int) -> None:
+    """Raise a ValueError naming the first malformed numeric info key (strings, shapes)."""
+    for key in _NUMERIC_KEYS:
+        if key in info:
+            measurement(info, key, (n,))
 
 
 def _check_no_monitor_below(env: gym.Env) -> None:
@@ -275,20 +300,18 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         """
         n = self.joint_limits.n
         if "joint_q_max" in info and "endstop_hit" not in info and "velocity_saturated" not in info:
-            q_lo = np.asarray(info["joint_q_min"], dtype=_F64)
-            q_hi = np.asarray(info["joint_q_max"], dtype=_F64)
-            v = np.asarray(info["joint_dq_abs_max"], dtype=_F64)
-            w = info.get("disturbance_w")
-            w = self._zeros if w is None else np.asarray(w, dtype=_F64)
+            q_lo = _floats(info, "joint_q_min")
+            q_hi = _floats(info, "joint_q_max")
+            v = _floats(info, "joint_dq_abs_max")
+            w = self._zeros if info.get("disturbance_w") is None else _floats(info, "disturbance_w")
             if "acc_realised_abs_max" in info:
-                mode, acc = _kernel.ACC_REALISED, info["acc_realised_abs_max"]
+                mode, acc = _kernel.ACC_REALISED, _floats(info, "acc_realised_abs_max")
             elif "acc_command" in info:
-                mode, acc = _kernel.ACC_COMMAND, info["acc_command"]
+                mode, acc = _kernel.ACC_COMMAND, _floats(info, "acc_command")
             elif "shield_acc_applied" in info:
-                mode, acc = _kernel.ACC_APPLIED, info["shield_acc_applied"]
+                mode, acc = _kernel.ACC_APPLIED, _floats(info, "shield_acc_applied")
             else:
                 mode, acc = _kernel.ACC_NONE, self._zeros
-            acc = np.asarray(acc, dtype=_F64)
             sat = info.get("torque_saturated")
             sat = self._no_sat if sat is None else np.asarray(sat, dtype=bool)
             shape = (n,)
@@ -311,11 +334,34 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
             peaks.append(m)
         return rows, peaks
 
+    def _unverified(self, info: dict[str, Any], rows: Any, peaks: Any) -> tuple[Any, Any]:
+        """Rows with an untrustworthy ``acc_error_max`` counted as acceleration violations.
+
+        A non-finite or negative ``acc_error_max`` (the env's own model-error measure)
+        leaves the step's acceleration unverified: its joints get an acceleration excess
+        of +inf, never a clean step.
+        """
+        e = measurement(info, "acc_error_max", (self.joint_limits.n,))
+        bad = np.broadcast_to(~(e >= 0.0) | ~np.isfinite(e), (self.joint_limits.n,))
+        if not bad.any():
+            return rows, peaks
+        rows = [np.asarray(r, dtype=np.float64).copy() for r in rows]
+        rows[2] = np.where(bad, np.inf, rows[2])
+        peaks = list(peaks)
+        peaks[2] = float("inf")
+        return rows, peaks
+
     def step(self, action: ArrayLike) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """Step and account the step's violations."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._warn_without_extremes(info)
-        rows, peaks = self._rows(info)
+        try:
+            rows, peaks = self._rows(info)
+        except (TypeError, ValueError):
+            _name_bad_key(info, self.joint_limits.n)  # raises the error naming the key
+            raise
+        if "acc_error_max" in info:
+            rows, peaks = self._unverified(info, rows, peaks)
         ep, tot, top = self._episode, self.totals, self.max_excess
         tol = self.tol
         any_v = False

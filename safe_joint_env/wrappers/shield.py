@@ -21,6 +21,7 @@ from safe_joint_env.wrappers._common import (
     env_action_maps,
     find_disturbance_bound,
     make_work,
+    measurement,
     refuse_unknown_actions,
     resolve_joint_access,
     work_layout,
@@ -299,13 +300,13 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         """
         self._check_command = self._custom_map  # custom maps: every step; else once per episode
         applied = self._app_view
-        executed = np.asarray(info["acc_command"], dtype=np.float64)
+        executed = measurement(info, "acc_command")
         if "disturbance_w" in info:
-            executed = executed - np.asarray(info["disturbance_w"], dtype=np.float64)
+            executed = executed - measurement(info, "disturbance_w")
         if executed.shape != applied.shape:
             return  # an env whose acc_command has another layout: nothing to compare
         ddq_max = self.joint_limits.ddq_max
-        bad = np.abs(executed - applied) > 1e-9 * ddq_max
+        bad = ~(np.abs(executed - applied) <= 1e-9 * ddq_max)  # NaN: not what was applied
         if bad.any():
             j = int(np.flatnonzero(bad)[0])
             raise ValueError(

@@ -98,8 +98,8 @@ def test_compare_writes_tables_and_figures_and_resumes(tmp_path):
         "eval_bars_ppo_SingleJoint-v0.png",
     ):
         assert (out / f).is_file(), f
-    # One rollout per run: no curve to draw, so no empty learning-curve figure.
-    assert not (out / "learning_curves_ppo_SingleJoint-v0.png").exists()
+    # One rollout per run: the learning-curve figure shows its one point per shield.
+    assert (out / "learning_curves_ppo_SingleJoint-v0.png").is_file()
     summary = (out / "summary.md").read_text()
     assert "± n/a" in summary and "± 0.00 " not in summary  # one seed: no spread
     assert (

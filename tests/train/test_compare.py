@@ -136,8 +136,34 @@ def test_plots_use_one_colour_per_shield_and_skip_empty_curves(tmp_path, monkeyp
         assert ax.get_ylabel()
         assert [to_hex(p.get_facecolor()) for p in ax.patches] == [shield_color("none").lower(),
                                                                    shield_color("robust").lower()]  # fmt: skip
-    # A short run logs one point: no learning-curve figure at all, and no warning.
+    # titles say what ran: 2 seeds of robust, 1 of none
+    assert "2 seeds, mean ± std" in curves._suptitle.get_text()
+    assert "1/2 seeds; error bars" in bars._suptitle.get_text()
+    assert bars.axes[0].get_title() == "success (final step)"
+    # A short run logs one point: still a learning-curve figure (one marker per shield).
     for name in ("none0", "robust0", "robust1"):
         _progress(tmp_path / "runs" / name, [(64, -5, 1)])
     figs = _figures(monkeypatch, tmp_path)
-    assert list(figs) == ["eval_bars_ppo_SingleJoint-v0.png"]
+    assert sorted(figs) == [
+        "eval_bars_ppo_SingleJoint-v0.png",
+        "learning_curves_ppo_SingleJoint-v0.png",
+    ]
+    for ax in figs["learning_curves_ppo_SingleJoint-v0.png"].axes:
+        assert all(
+            len(line.get_xdata()) == 1 and line.get_marker() == "o" for line in ax.get_lines()
+        )
+
+
+def test_one_seed_figures_say_so_and_draw_no_error_bars(tmp_path, monkeypatch):
+    for shield in ("none", "robust"):
+        write(tmp_path, shield, json.dumps(record(shield, 0, 0.1)))
+        _progress(tmp_path / "runs" / shield, [(64, -5, 1), (128, -4, 2)])
+    figs = _figures(monkeypatch, tmp_path)
+    curves, bars = (
+        figs["learning_curves_ppo_SingleJoint-v0.png"],
+        figs["eval_bars_ppo_SingleJoint-v0.png"],
+    )
+    assert "(1 seed)" in curves._suptitle.get_text() and "std" not in curves._suptitle.get_text()
+    assert "(1 seed)" in bars._suptitle.get_text() and "error bars" not in bars._suptitle.get_text()
+    for ax in bars.axes:
+        assert not ax.containers or all(not getattr(c, "has_yerr", False) for c in ax.containers)

@@ -155,3 +155,104 @@ def test_a_run_folder_that_is_a_link_is_refused(tmp_path, capsys):
         main([*TRAIN, "--out", str(tmp_path / "run")])
     assert "symbolic link" in capsys.readouterr().err
     assert list(real.iterdir()) == []
+
+
+def _rewrite(model: pathlib.Path, **members):
+    with zipfile.ZipFile(model) as z:
+        old = {n: z.read(n) for n in z.namelist()}
+    old.update(members)
+    with zipfile.ZipFile(model, "w", zipfile.ZIP_DEFLATED) as z:
+        for n, b in old.items():
+            z.writestr(n, b)
+
+
+@pytest.mark.parametrize(
+    ("members", "message"),
+    [
+        ({"data": b" " * (17 * 2**20)}, "more than 16777216: refusing to read it"),  # zip bomb
+        ({"data": b"[" * 200_000 + b"]" * 200_000}, "nested too deeply"),
+        ({"policy.pth": b"\0" * 16}, "has a weights file"),
+    ],
+)
+def test_resource_bombs_and_broken_members_are_one_error_line(
+    tiny_run, tmp_path, capsys, members, message
+):
+    d = _copy_run(tiny_run, tmp_path)
+    _rewrite(d / "model.zip", **members)
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1 and message in err, err
+
+
+def test_a_weights_tensor_of_the_wrong_shape_is_refused_before_evaluation(
+    tiny_run, tmp_path, capsys
+):
+    import io
+
+    import torch
+
+    d = _copy_run(tiny_run, tmp_path)
+    with zipfile.ZipFile(d / "model.zip") as z:
+        state = torch.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
+    key = next(k for k, v in state.items() if v.ndim == 2)
+    state[key] = torch.zeros(state[key].shape[0] + 3, state[key].shape[1])
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    _rewrite(d / "model.zip", **{"policy.pth": buf.getvalue()})
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "size mismatch" in err and err.count("\n") == 1
+
+
+def test_a_sac_entropy_coefficient_of_the_wrong_shape_is_refused(tmp_path, capsys):
+    import io
+
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", gym.make("SafeJoint/SingleJoint-v0"), learning_starts=5, batch_size=8,
+                buffer_size=100, seed=0)  # fmt: skip
+    model.learn(10)
+    model.save(tmp_path / "sac.zip")
+    buf = io.BytesIO()
+    torch.save({"log_ent_coef": torch.zeros(1000)}, buf)
+    _rewrite(tmp_path / "sac.zip", **{"pytorch_variables.pth": buf.getvalue()})
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--model", str(tmp_path / "sac.zip"), "--algo", "sac",
+              "--env", "SafeJoint/SingleJoint-v0", "--episodes", "1"])  # fmt: skip
+    assert "log_ent_coef to a tensor of shape (1000,)" in capsys.readouterr().err
+
+
+def test_a_yaml_alias_bomb_in_a_run_folder_is_refused_at_once(tiny_run, tmp_path, capsys):
+    import time
+
+    d = _copy_run(tiny_run, tmp_path)
+    levels = "".join(
+        f"{c}: &{c} [" + ",".join(["*" + p] * 9) + "]\n"
+        for p, c in zip("abcdefgh", "bcdefghi", strict=True)
+    )
+    (d / "config.yaml").write_text("a: &a [x,x,x,x,x,x,x,x,x]\n" + levels + "algo: ppo\n")
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"])
+    assert time.perf_counter() - t0 < 30
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "alias bomb" in err
+
+
+def test_the_bounded_yaml_reader_keeps_merge_keys_and_limits_size(tmp_path):
+    from safe_joint_env.train.config import YAML_MAX_BYTES, ConfigError, load_yaml_text, read_yaml
+
+    assert load_yaml_text("d: &d {a: 1}\nx: {<<: *d, b: 2}\n") == {
+        "d": {"a": 1},
+        "x": {"a": 1, "b": 2},
+    }
+    big = tmp_path / "big.yml"
+    big.write_text("a: " + "x" * (YAML_MAX_BYTES + 1))
+    with pytest.raises(ConfigError, match="bytes, more than"):
+        read_yaml(big)
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_yaml_text("[" * 50_000 + "]" * 50_000)
