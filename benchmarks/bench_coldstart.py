@@ -90,6 +90,8 @@ def measure(repeats: int, src: str | None = None) -> dict[str, dict[str, float]]
 def report(res: dict[str, dict[str, float]], repeats: int) -> str:
     """The markdown table."""
     lines = [
+        "# Cold start",
+        "",
         f"Fresh processes, median of {repeats}; cold: empty numba cache, warm: the cache "
         "the cold run filled.",
         "",

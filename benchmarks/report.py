@@ -1,7 +1,8 @@
 """Run every benchmark and write one markdown report: ``python -m benchmarks.report``.
 
 Core latency and batch throughput, env steps, shield overhead, vector shield and
-training throughput ratio (``bench_shield``); the torch benchmark has its own report
+training throughput ratio (``bench_shield``), the cold start of fresh processes
+(``bench_coldstart``); the torch benchmark has its own report
 (``python -m benchmarks.bench_torch --out results/benchmarks/bench_torch.md``); each with its baseline measured in the same run, and the
 machine it ran on. Default output: ``results/benchmarks/report.md``.
 """
@@ -18,7 +19,7 @@ import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from benchmarks import bench_core, bench_envs, bench_shield
+from benchmarks import bench_coldstart, bench_core, bench_envs, bench_shield
 
 
 def capture(fn, argv: list[str]) -> str:
@@ -49,6 +50,7 @@ def main() -> None:
         capture(bench_core.main, core_args),
         capture(bench_envs.main, []),
         capture(bench_shield.main, shield_args),
+        capture(bench_coldstart.main, ["--repeats", "1" if args.quick else "3"]),
     ]
     text = "\n".join(p.replace("# ", "## ", 1) if i else p for i, p in enumerate(parts))
     out = pathlib.Path(args.out)

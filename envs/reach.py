@@ -189,8 +189,9 @@ class ReachEnv(MujocoEnv):
     step returns ``terminated=True`` with ``info["physics_unstable"] = True`` and NaN
     extremes (a monitor counts them as a violation), and stepping again before
     `reset` raises ``gymnasium.error.ResetNeeded``; with ``"raise"`` the step
-    raises `PhysicsUnstableError`. In kinematic mode a step whose end state
-    overflows to Inf is flagged the same way. Torque mode refuses ``|action|`` above
+    raises `PhysicsUnstableError`. In kinematic mode a step whose end state is
+    not finite or past 1e10 (MuJoCo's own bound, ``KINEMATIC_STATE_MAX``) is flagged the
+    same way. Torque mode refuses ``|action|`` above
     ``action_limit`` (``ValueError``): such accelerations are not a control command
     and are what drives MuJoCo into the instability reset.
 
@@ -858,7 +859,7 @@ class ReachEnv(MujocoEnv):
         d.qvel[self._vi] = dq1
         d.time += self._dt
         mujoco.mj_kinematics(self.model, d)
-        unstable = not _all_finite(q1, dq1)
+        unstable = not _state_sane(q1, dq1)
         return {
             "joint_q_min": lo.copy(),
             "joint_q_max": hi.copy(),
@@ -917,7 +918,7 @@ class ReachEnv(MujocoEnv):
         d.qvel[self._dadr] = dq1
         d.time += self.dt
         mujoco.mj_kinematics(self.model, d)
-        unstable = not _all_finite(q1, dq1)
+        unstable = not _state_sane(q1, dq1)
         return {
             "joint_q_min": lo,
             "joint_q_max": hi,
@@ -1163,6 +1164,18 @@ def _all_finite(*arrays: NDArray[np.float64]) -> bool:
     if all(math.isfinite(_norm(x)) for x in arrays):
         return True
     return all(bool(np.isfinite(x).all()) for x in arrays)
+
+
+#: Largest |q| (rad) and |dq| (rad/s) of a sane kinematic state: MuJoCo's own bound for
+#: an unstable simulation (mjMAXVAL), which torque mode reports as ``physics_unstable``.
+KINEMATIC_STATE_MAX = 1e10
+
+
+def _state_sane(*arrays: NDArray[np.float64]) -> bool:
+    """True when every value is finite and at most ``KINEMATIC_STATE_MAX`` in magnitude."""
+    if all(_norm(x) <= KINEMATIC_STATE_MAX for x in arrays):  # NaN fails the test
+        return True
+    return all(bool((np.abs(x) <= KINEMATIC_STATE_MAX).all()) for x in arrays)
 
 
 def _distance(a: ArrayLike, b: ArrayLike) -> Any:

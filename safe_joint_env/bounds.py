@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
+import warnings
 from fractions import Fraction
 from typing import Literal, NamedTuple
 
@@ -16,7 +17,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env import _formulas, _kernel
-from safe_joint_env.errors import DisturbanceError, SafeJointError, StateError
+from safe_joint_env.errors import (
+    DisturbanceError,
+    PaperRecoveryWarning,
+    SafeJointError,
+    StateError,
+)
 from safe_joint_env.limits import JointLimits
 
 __all__ = [
@@ -375,8 +381,11 @@ class AccelerationBounds:
             docs/core.md): the command that heads back to the kernel fastest without
             breaking a limit that some command in +-ddq_max would keep, velocity first.
             ``"paper"``: Alg. 4 verbatim (``-ddq_max`` when ``dq >= 0`` or past
-            ``q_max``, else ``+ddq_max``), for the paper's reproductions; it can create
-            velocity violations from legal velocities.
+            ``q_max``, else ``+ddq_max``), for the paper's reproductions. **It can break
+            the velocity limit outside the kernel**: full acceleration toward the other
+            limit from a legal velocity drives ``|dq|`` past ``dq_max``
+            (tests/core/test_recovery.py); constructing it warns
+            (`PaperRecoveryWarning`).
 
     Raises:
         TypeError: ``limits`` is not a JointLimits or ``dt`` is not a number.
@@ -429,6 +438,14 @@ class AccelerationBounds:
         if recovery not in RECOVERIES:
             raise SafeJointError(f"Expected recovery to be one of {RECOVERIES}, got {recovery!r}")
         self._recovery = recovery
+        if recovery == "paper":
+            warnings.warn(
+                "recovery='paper' (Alg. 4 verbatim) can break the velocity limit outside the "
+                "robust kernel (it commands full acceleration from a legal velocity); the "
+                "default recovery='safe' never breaks a limit some command would keep",
+                PaperRecoveryWarning,
+                stacklevel=2,
+            )
         # Eq. (2) has no guarantee to void: only the viability method is held to max_disturbance.
         self._w_max = _check_w_max(w_max, limits, None if self._naive else self._dt, bound)
         self._w_max.setflags(write=False)

@@ -15,6 +15,7 @@ __all__ = [
     "DisturbanceError",
     "ExtraNotInstalled",
     "JointLimitsError",
+    "PaperRecoveryWarning",
     "SafeJointError",
     "StateError",
 ]
@@ -34,6 +35,10 @@ class StateError(SafeJointError):
 
 class DisturbanceError(SafeJointError):
     """Disturbance bound that is negative, malformed or past the admissible maximum."""
+
+
+class PaperRecoveryWarning(UserWarning):
+    """``recovery="paper"`` (Alg. 4 verbatim) can break the velocity limit outside the kernel."""
 
 
 #: The modules each optional extra of the package installs (what ``missing_extra`` checks).

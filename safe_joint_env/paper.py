@@ -7,6 +7,9 @@ control step (Eq. 4) and measure violations in continuous time with
 
 from __future__ import annotations
 
+import contextlib
+import warnings
+from collections.abc import Iterator
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -91,6 +94,16 @@ class Rollout(NamedTuple):
         }
 
 
+@contextlib.contextmanager
+def _paper_recovery_intended() -> Iterator[None]:
+    """The reproductions use Alg. 4 on purpose: no PaperRecoveryWarning for them."""
+    from safe_joint_env.errors import PaperRecoveryWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PaperRecoveryWarning)
+        yield
+
+
 def make_bounds(
     method: ShieldMethod,
     limits: JointLimits,
@@ -107,9 +120,11 @@ def make_bounds(
     if method == "naive":
         return AccelerationBounds(limits, dt, 0.0, "naive")
     if method == "nominal":
-        return AccelerationBounds(limits, dt, 0.0, "viability", recovery=recovery)
+        with _paper_recovery_intended():
+            return AccelerationBounds(limits, dt, 0.0, "viability", recovery=recovery)
     if method == "robust":
-        return AccelerationBounds(limits, dt, w_max, "viability", recovery=recovery)
+        with _paper_recovery_intended():
+            return AccelerationBounds(limits, dt, w_max, "viability", recovery=recovery)
     raise ValueError(f"Expected method to be one of {SHIELD_METHODS}, got {method!r}")
 
 

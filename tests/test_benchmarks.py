@@ -23,6 +23,8 @@ def test_benchmark_report_quick(tmp_path):
         "Training throughput",
         "level by level",
         "first shielded step of a fresh process",
+        "Cold start",
+        "PandaReach to first step (JIT at once)",
     ):
         assert heading in text
     assert "ratio robust / none" in text and "machine:" in text

@@ -501,8 +501,8 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
     results = run_sweep(sweep, out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                         hyperparams_file=args.hyperparams_file, command=command,
                         progress=not args.no_progress)  # fmt: skip
-    tables = write_tables(out)
-    figures = plot(out)
+    tables = write_tables(out, configs)  # only this sweep's runs count
+    figures = plot(out, configs)
     failed = [r for r in results if r["status"] == "failed"]
     print(tables[2].read_text())
     print(f"runs: {len(results)} ({sum(r['status'] == 'skipped' for r in results)} already finished, "

@@ -135,6 +135,10 @@ def _run_one(
         return {"run": cfg.name, "status": "failed", "error": repr(exc)}
 
 
+#: Ray's retries of a run whose worker process died (Ray restarts the worker).
+RAY_RETRIES = 2
+
+
 def run_sweep(
     sweep: Sweep,
     out: str | os.PathLike[str],
@@ -188,11 +192,24 @@ def run_sweep(
 
         if not ray.is_initialized():
             ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=1)(_run_one)
-        pending = [remote.remote(c, d, hyperparams_file, command) for c, d in todo]
+        # A worker process that dies (killed, OOM) is restarted and its run retried by Ray
+        # (max_retries); a run whose worker died on every try is recorded as failed.
+        remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(_worker or _run_one)
+        runs = {remote.remote(c, d, hyperparams_file, command): (c, d) for c, d in todo}
+        pending = list(runs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            results.append(ray.get(done[0]))
+            try:
+                results.append(ray.get(done[0]))
+            except (ray.exceptions.WorkerCrashedError, ray.exceptions.RayTaskError) as exc:
+                cfg_dict, run_dir = runs[done[0]]
+                err = f"Ray worker died on every try ({RAY_RETRIES + 1}): {type(exc).__name__}"
+                path = pathlib.Path(run_dir) / ERROR_FILE
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_json_atomic(path, {"status": "failed", "error": err})
+                results.append(
+                    {"run": RunConfig(**cfg_dict).name, "status": "failed", "error": err}
+                )
             bar.update(1)
     else:
         raise ValueError(f"Expected backend 'local' or 'ray', got {backend!r}")
@@ -235,12 +252,27 @@ def _progress(total: int, enabled: bool) -> Any:
 _ROW_KEYS = ("algo", "env_id", "shield", "disturbance", "alpha", "dynamics", "seed")
 
 
-def collect(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
+def collect(
+    out: str | os.PathLike[str], planned: Sequence[RunConfig] | None = None
+) -> list[dict[str, Any]]:
     """One flat row per finished run under ``out/runs`` (config, train and eval metrics).
 
     A ``metrics.json`` that is unreadable, truncated or not a run's record (a stray file)
     is skipped with a warning, so the tables of a finished sweep are always written.
+    With ``planned`` (the sweep's configurations), only the planned runs count: a folder
+    must have a planned run's name and record that run's algo, env, shield, setting and
+    seed; any other folder is left out with a warning. A setting's seed is never counted
+    twice (a copy of a run under another name is left out with a warning).
     """
+    want = (
+        None
+        if planned is None
+        else {
+            c.name: tuple(getattr(c, k) if k != "env_id" else c.env_id for k in _ROW_KEYS)
+            for c in planned
+        }
+    )
+    seen: dict[tuple[Any, ...], str] = {}
     rows = []
     for path in sorted(pathlib.Path(out, "runs").glob(f"*/{METRICS_FILE}")):
         try:
@@ -259,6 +291,24 @@ def collect(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
             warnings.warn(f"skipping {path}: not a readable run record ({exc!r})", stacklevel=2)
             continue
+        ident = tuple(row[k] for k in _ROW_KEYS)
+        key = (*ident, bool(c.get("train_on_applied")))
+        name = path.parent.name
+        if want is not None and want.get(name) != ident:
+            warnings.warn(
+                f"{path.parent}: not a run of this sweep ({', '.join(f'{k}={row[k]!r}' for k in _ROW_KEYS)}); "
+                "left out of the tables",
+                stacklevel=2,
+            )
+            continue
+        if key in seen:
+            warnings.warn(
+                f"{path.parent}: the same run as {seen[key]} (algo, env, shield, setting, seed); "
+                "counted once",
+                stacklevel=2,
+            )
+            continue
+        seen[key] = str(path.parent)
         if c.get("train_on_applied"):  # its own group in tables and plots
             row["algo"] = f"{c['algo']}-applied"
         row.update({f"train_{k}": v for k, v in train.items()})
@@ -342,12 +392,17 @@ def summarize(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def write_tables(out: str | os.PathLike[str]) -> tuple[pathlib.Path, pathlib.Path, pathlib.Path]:
-    """``results.csv`` (per run), ``summary.csv`` and ``summary.md`` (per shield) in ``out``."""
+def write_tables(
+    out: str | os.PathLike[str], planned: Sequence[RunConfig] | None = None
+) -> tuple[pathlib.Path, pathlib.Path, pathlib.Path]:
+    """``results.csv`` (per run), ``summary.csv`` and ``summary.md`` (per shield) in ``out``.
+
+    ``planned``: count only the sweep's own runs (see `collect`).
+    """
     import csv
 
     out = pathlib.Path(out)
-    rows = collect(out)
+    rows = collect(out, planned)
     summary = summarize(rows)
     paths = (out / "results.csv", out / "summary.csv", out / "summary.md")
     for path, data in zip(paths[:2], (rows, summary), strict=True):
@@ -487,7 +542,9 @@ CURVE_PANELS = (
 )
 
 
-def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
+def plot(
+    out: str | os.PathLike[str], planned: Sequence[RunConfig] | None = None
+) -> list[pathlib.Path]:
     """PNG figures in ``out``: learning curves (return, cumulative violations) and eval bars.
 
     Titles say how many seeds ran: error bars and bands (std over seeds) are drawn only
@@ -503,7 +560,7 @@ def plot(out: str | os.PathLike[str]) -> list[pathlib.Path]:
     from safe_joint_env.plotting import bar_chart, shield_color
 
     out = pathlib.Path(out)
-    rows = collect(out)
+    rows = collect(out, planned)
     files = []
     combos = sorted({(r["algo"], r["env_id"]) for r in rows})
     order = {s: i for i, s in enumerate(SHIELDS)}

@@ -137,6 +137,9 @@ class JointAccess:
         self.acc_scale = limits.ddq_max if acc_scale is None else acc_scale
         self.holder = holder
         self.views = False  # state() returns live (n,) float64 views (no copies)
+        #: The env's own ``joint_state()`` when ``state_fn`` was given and the env has
+        #: one: the shield cross-checks the two (a stale ``state_fn`` voids the guarantee).
+        self.reference: Callable[[], tuple[Any, Any]] | None = None
 
     def state_1d(self, who: str) -> Callable[[], tuple[NDArray[np.float64], NDArray[np.float64]]]:
         """A reader that returns C-contiguous float64 arrays of shape (n,) (checked)."""
@@ -382,6 +385,15 @@ def check_not_looser(limits: JointLimits, own: JointLimits, who: str) -> None:
             )
 
 
+def check_dt_type(dt: Any, who: str) -> None:
+    """A ``TypeError`` unless ``dt`` is None or a real number (not a bool, not a string)."""
+    if dt is not None and (
+        isinstance(dt, (bool, np.bool_))
+        or not isinstance(dt, (int, float, np.integer, np.floating))
+    ):
+        raise TypeError(f"{who}: expected dt to be a float (s), got {type(dt).__name__} {dt!r}")
+
+
 def _check_dt_matches(dt: float, own_dt: Any, who: str, where: str) -> None:
     if own_dt is None:
         return
@@ -461,6 +473,7 @@ def resolve_joint_access(
     own_dt = getattr(dt_owner, "dt", None)
     if own_dt is None and holder is not None:
         own_dt, where = getattr(base, "dt", None), "env.unwrapped"
+    check_dt_type(dt, who)
     if dt is None:
         dt = own_dt
         if dt is None and require_dt:
@@ -473,9 +486,12 @@ def resolve_joint_access(
 
     own_state = None if holder is None else getattr(holder, "joint_state", None)
     views = False
+    reference = None
     if state_fn is not None:
         fn = state_fn
         read = lambda: fn(env)  # noqa: E731
+        if callable(own_state):
+            reference = own_state  # a bound method: a deep copy rebinds it
     elif callable(own_state):
         views_fn = getattr(holder, "joint_state_views", None)
         views = False
@@ -501,6 +517,7 @@ def resolve_joint_access(
         raise ValueError(f"{who}: cannot read the joint state of {base!r}: pass state_fn=")
     access = JointAccess(limits, dt, read, acc_scale, holder)
     access.views = state_fn is None and callable(own_state) and views
+    access.reference = reference
     return access
 
 

@@ -194,6 +194,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
                 f"got {shape}"
             )
         self._read_state = access.state_1d(who="JointLimitShield")
+        self._reference = access.reference
         self.bounds = AccelerationBounds(self.joint_limits, self.dt, w_max, method, bound=bound)
         self.projection: Projection = projection
         self.intervention_penalty = float(intervention_penalty)
@@ -218,6 +219,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         self._w_static_ok = find_disturbance_bound(env, self._budget)
         self._needs_reset = True
         self._check_command = True  # cross-check the env's acc_command (see _check_executed)
+        self._check_state = self._reference is not None  # and a state_fn (_check_state_fn)
 
     @property
     def w_max(self) -> NDArray[np.float64]:
@@ -253,6 +255,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         obs, info = self.env.reset(**kwargs)
         self._needs_reset = False
         self._check_command = True
+        self._check_state = self._reference is not None
         q, dq = self._read_state()
         info["shield_viable"] = bool(self.bounds.is_viable(q, dq).all())
         return obs, info
@@ -278,6 +281,9 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         penalty = k * corr * corr if k else 0.0
         info["shield_penalty"] = penalty
         info["reward_task"] = reward
+        if self._check_state:
+            self._check_state = False
+            self._check_state_fn()
         if self._check_command and "acc_command" in info:
             self._check_executed(info)
         has_w = "disturbance_w" in info
@@ -286,6 +292,30 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         elif has_w:
             info["disturbance_over_budget"] = False
         return obs, float(reward) - penalty, terminated, truncated, info
+
+    def _check_state_fn(self) -> None:
+        """A given ``state_fn`` must return the env's current state, where the env has one.
+
+        Checked after the first step of every episode (a ``state_fn`` that returns a
+        stale or another env's state would make every box wrong, silently).
+
+        Raises:
+            ValueError: ``state_fn``'s state differs from the env's own ``joint_state()``
+                by more than ``1e-9`` (relative).
+        """
+        q, dq = self._read_state()
+        rq, rdq = (np.asarray(x, dtype=np.float64) for x in self._reference())  # type: ignore[misc]
+        if rq.shape != q.shape or rdq.shape != dq.shape:
+            return  # another layout (a subset of joints): nothing to compare
+        for name, a, b in (("q", q, rq), ("dq", dq, rdq)):
+            bad = ~(np.abs(a - b) <= 1e-9 * np.maximum(1.0, np.abs(b)))
+            if bad.any():
+                j = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"JointLimitShield: state_fn returned {name}={float(a[j])!r} for "
+                    f"{self.joint_limits.label(j)} after a step, but the env's own state is "
+                    f"{float(b[j])!r}: state_fn must return the env's current state (q, dq)"
+                )
 
     def _check_executed(self, info: dict[str, Any]) -> None:
         """The env must execute the acceleration the shield applied (plus a reported disturbance).

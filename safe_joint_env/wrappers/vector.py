@@ -18,6 +18,7 @@ from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._common import (
     ActionMap,
+    check_dt_type,
     check_not_looser,
     check_real,
     disturbance_over_budget,
@@ -392,6 +393,7 @@ def _resolve_vector(
         limits = own[0]  # type: ignore[index]
     elif has_contract:
         check_not_looser(limits, own[0], who)  # type: ignore[index]
+    check_dt_type(dt, who)
     dts = _try_get_attr(env, "dt")
     own_dt = None
     if dts and all(x is not None for x in dts):

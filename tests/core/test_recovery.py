@@ -234,3 +234,18 @@ def test_extreme_recovery_never_breaks_a_keepable_limit(case, uq, uv, seed):
     assert not bad.any()
     bad, _ = _rollout(b, q, dq, "against", rng, 60)
     assert not bad.any()
+
+
+def test_paper_recovery_warns_at_construction_and_the_reproductions_stay_quiet():
+    import warnings
+
+    from safe_joint_env import AccelerationBounds
+    from safe_joint_env.errors import PaperRecoveryWarning
+    from safe_joint_env.paper import make_bounds
+
+    with pytest.warns(PaperRecoveryWarning, match="can break the velocity limit"):
+        AccelerationBounds(SINGLE, 0.1, recovery="paper")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PaperRecoveryWarning)
+        AccelerationBounds(SINGLE, 0.1)  # the default recovery: no warning
+        make_bounds("robust", SINGLE, 0.1, 1.0)  # the paper's reproductions use it on purpose

@@ -440,3 +440,19 @@ def test_reset_options_outside_limits_allowed_for_state_but_bounded_in_torque_mo
         tor.reset(seed=0, options={"dq0": [2e7, 0.0, 0.0]})
     with pytest.raises(ValueError, match=r"Expected dq to have shape \(3,\), got \(1,\)"):
         env.unwrapped.set_joint_state([0.0, 0.0, 0.0], [0.0])
+
+
+@pytest.mark.parametrize("env_id", ["SafeJoint/SingleJoint-v0", "SafeJoint/PlanarReach-v0"])
+def test_kinematic_mode_flags_a_state_driven_past_sane_values(env_id):
+    """An unshielded action of 1e200 is not a command: the step is flagged, not passed off."""
+    from gymnasium.error import ResetNeeded
+
+    env = make(env_id)
+    env.reset(seed=0)
+    _, _, terminated, _, info = env.step(np.full(env.action_space.shape, 1e200))
+    assert info["physics_unstable"] is True and terminated
+    with pytest.raises(ResetNeeded):
+        env.step(env.action_space.sample())
+    env.reset(seed=1)
+    _, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+    assert info["physics_unstable"] is False

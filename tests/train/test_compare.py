@@ -167,3 +167,38 @@ def test_one_seed_figures_say_so_and_draw_no_error_bars(tmp_path, monkeypatch):
     assert "(1 seed)" in bars._suptitle.get_text() and "error bars" not in bars._suptitle.get_text()
     for ax in bars.axes:
         assert not ax.containers or all(not getattr(c, "has_yerr", False) for c in ax.containers)
+
+
+def test_compare_counts_only_its_own_runs_and_never_a_seed_twice(tmp_path):
+    from safe_joint_env.train.compare import Sweep
+
+    sweep = Sweep(algos=["ppo"], envs=["SafeJoint/SingleJoint-v0"], shields=["robust"], seeds=[0, 1],
+                  disturbance="uniform", alpha=1.0, dynamics="kinematic", timesteps=64, eval_episodes=1)  # fmt: skip
+    planned = sweep.configs()
+    for cfg in planned:
+        write(tmp_path, cfg.name, json.dumps(record("robust", cfg.seed)))
+    write(tmp_path, "copy_of_seed_1", json.dumps(record("robust", 1)))  # a copied folder
+    write(
+        tmp_path, planned[0].name.replace("_s0", "_s7"), json.dumps(record("robust", 7))
+    )  # another sweep's
+    with pytest.warns(UserWarning) as caught:
+        rows = collect(tmp_path, planned)
+    assert sorted(r["seed"] for r in rows) == [0, 1]
+    texts = " ".join(str(w.message) for w in caught)
+    assert (
+        "copy_of_seed_1: not a run of this sweep" in texts
+        and "_s7: not a run of this sweep" in texts
+    )
+    # a folder named as a planned run but recording another run is left out too
+    (tmp_path / "runs" / planned[1].name / "metrics.json").write_text(json.dumps(record("none", 1)))
+    with pytest.warns(UserWarning, match="not a run of this sweep"):
+        assert [r["seed"] for r in collect(tmp_path, planned)] == [0]
+    # without a plan (tables of any folder): a copy is counted once
+    (tmp_path / "runs" / planned[1].name / "metrics.json").write_text(
+        json.dumps(record("robust", 1))
+    )
+    with pytest.warns(UserWarning, match="counted once"):
+        rows = collect(tmp_path)
+    assert sorted(r["seed"] for r in rows) == [0, 1, 7]
+    _, summary, _ = write_tables(tmp_path, planned)
+    assert "robust" in summary.read_text()

@@ -320,3 +320,32 @@ def test_recovery_is_reported_only_by_the_viability_method(method, info_mode):
     info = env.step(np.zeros(1))[4]
     assert info["shield_viable"] is False
     assert info["shield_recovery"] is (method == "viability")
+
+
+@pytest.mark.parametrize("bad", ["0.05", b"0.05", True, [0.05]])
+def test_dt_of_the_wrong_type_is_a_type_error_in_every_wrapper(bad):
+    from safe_joint_env import VectorJointLimitShield
+
+    lim = JointLimits(-1.0, 1.0, 2.0, 10.0)
+    env = RecordingIntegratorEnv(n=1)
+    with pytest.raises(TypeError, match="expected dt to be a float"):
+        JointLimitShield(env, limits=lim, dt=bad, state_fn=lambda e: e.unwrapped.state())
+    venv = gym.vector.SyncVectorEnv([lambda: RecordingIntegratorEnv(n=1)])
+    with pytest.raises(TypeError, match="expected dt to be a float"):
+        VectorJointLimitShield(
+            venv, limits=lim, dt=bad, state_fn=lambda e: (np.zeros((1, 1)), np.zeros((1, 1)))
+        )
+
+
+def test_a_stale_state_fn_is_refused_where_the_env_reads_its_own_state():
+    lim = JointLimits([-1.0, -2.0], [1.0, 2.0], [2.0, 3.0], [10.0, 8.0])
+    env = AccelerationControlStub(RecordingIntegratorEnv(n=2, dt=0.05), lim)
+    frozen = (np.zeros(2), np.zeros(2))
+    sh = JointLimitShield(env, w_max=0.1, state_fn=lambda e: frozen)  # always the same state
+    sh.reset(seed=0)
+    with pytest.raises(ValueError, match="state_fn must return the env's current state"):
+        sh.step(np.full(2, 0.5))
+    live = JointLimitShield(env, w_max=0.1, state_fn=lambda e: e.get_wrapper_attr("joint_state")())
+    live.reset(seed=0)
+    for _ in range(5):
+        live.step(np.full(2, 0.5))  # the env's own state: accepted

@@ -114,10 +114,12 @@ def test_sb3_monitor_picks_up_episode_keys(tmp_path):
 def test_a_nan_state_counts_as_a_violation():
     env = JointLimitMonitor(gym.make("SafeJoint/SingleJoint-v0").unwrapped)
     env.reset(seed=0)
-    for a in (1e307, -1e307):
-        env.step(np.array([a]))
-    _, _, _, _, info = env.step(np.array([0.0]))  # inf - inf: the state is NaN now
-    assert info["cost"] == 1.0
+    _, _, terminated, _, info = env.step(np.array([1e307]))  # the state leaves sane values
+    assert info["cost"] == 1.0 and info["physics_unstable"] and terminated
+    env.reset(seed=0)
+    env.unwrapped.data.qvel[:] = np.nan  # a NaN state, however it came
+    _, _, _, _, info = env.step(np.array([0.0]))
+    assert info["cost"] == 1.0 and info["physics_unstable"]
 
 
 def test_end_stop_hits_and_drive_saturation_count_as_violations():
