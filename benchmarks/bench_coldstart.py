@@ -65,8 +65,13 @@ def run(script: str, cache: str, jit_after: str | None, src: str | None) -> dict
     env.pop("SAFE_JOINT_ENV_JIT_AFTER", None)
     if jit_after is not None:
         env["SAFE_JOINT_ENV_JIT_AFTER"] = jit_after
-    if src is not None:
-        env["PYTHONPATH"] = src
+    if src is not None:  # ahead of an editable install's finder too
+        script = (
+            f"import sys; sys.path.insert(0, {src!r}); sys.meta_path[:] = [f for f in "
+            "sys.meta_path if '__editable__' not in str(getattr(f, '__module__', ''))]\n"
+            + script.replace("import json, time", "import json, time, safe_joint_env as _s; "
+                             f"assert _s.__file__.startswith({src!r}), _s.__file__", 1)
+        )  # fmt: skip
     out = subprocess.run(
         [sys.executable, "-c", script], env=env, check=True, capture_output=True, text=True
     )
