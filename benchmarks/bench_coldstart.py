@@ -103,7 +103,7 @@ def report(res: dict[str, dict[str, float]], repeats: int) -> str:
         "| figure | cold [s] | warm [s] |",
         "|---|---|---|",
     ]
-    lines += [f"| {k} | {v['cold']:.2f} | {v['warm']:.2f} |" for k, v in res.items()]
+    lines += [f"| {k} | {v['cold']:.3f} | {v['warm']:.3f} |" for k, v in res.items()]
     return "\n".join(lines) + "\n"
 
 

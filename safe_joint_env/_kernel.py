@@ -17,6 +17,8 @@ import pathlib
 import types
 from typing import Any
 
+import numpy as np
+
 from safe_joint_env import _formulas
 from safe_joint_env._formulas import (  # noqa: F401  (re-exported codes and rows)
     ACCELERATION,
@@ -184,8 +186,9 @@ def excess_loop(q_lo, q_hi, v, acc, w, sat, lim, acc_mode, out):
     (4, n): position ``max(q_hi - q_max, q_min - q_lo, 0)`` (rad), velocity ``max(v - dq_max, 0)`` (rad/s), acceleration ``max(a - ddq_max, 0)``
     (rad/s^2) with ``a`` by ``acc_mode``: ``ACC_REALISED`` ``acc - |w|`` (a realised
     peak less the injected disturbance), ``ACC_COMMAND`` ``|acc - w|``, ``ACC_APPLIED``
-    ``|acc|``, ``ACC_NONE`` 0; torque 1.0 where ``sat``. A NaN excess (a NaN state or
-    command is not a safe one) is written as +inf. ``np.maximum``'s arithmetic, entry by
+    ``|acc|``, ``ACC_NONE`` 0; torque 1.0 where ``sat``. A non-finite input (an infinite
+    or NaN extreme, velocity, acceleration or ``w``: not a measurement of a safe step) is
+    an excess of +inf. ``np.maximum``'s arithmetic, entry by
     entry, as ``safe_joint_env.wrappers.monitor.step_excess`` does it with arrays.
 
     Returns:
@@ -197,28 +200,35 @@ def excess_loop(q_lo, q_hi, v, acc, w, sat, lim, acc_mode, out):
     a_max = 0.0
     t_max = 0.0
     for j in range(n):
-        up = q_hi[j] - lim[1, j]
-        down = lim[0, j] - q_lo[j]
-        if up != up or down != down:
-            e = math.inf
+        lo = q_lo[j]
+        hi = q_hi[j]
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            e = math.inf  # an infinite or NaN extreme is not a safe step
         else:
+            up = hi - lim[1, j]
+            down = lim[0, j] - lo
             e = max(max(up, down), 0.0)
         out[0, j] = e
         p_max = max(p_max, e)
-        e = v[j] - lim[2, j]
-        e = math.inf if e != e else max(e, 0.0)
+        vj = v[j]
+        e = max(vj - lim[2, j], 0.0) if math.isfinite(vj) else math.inf
         out[1, j] = e
         v_max = max(v_max, e)
+        raw = acc[j]
+        wj = w[j]
         if acc_mode == 0:
-            a = acc[j] - abs(w[j])
+            ok = math.isfinite(raw) and math.isfinite(wj)
+            a = raw - abs(wj)
         elif acc_mode == 1:
-            a = abs(acc[j] - w[j])
+            ok = math.isfinite(raw) and math.isfinite(wj)
+            a = abs(raw - wj)
         elif acc_mode == 2:
-            a = abs(acc[j])
+            ok = math.isfinite(raw)
+            a = abs(raw)
         else:
+            ok = True
             a = 0.0
-        e = a - lim[3, j]
-        e = math.inf if e != e else max(e, 0.0)
+        e = max(a - lim[3, j], 0.0) if ok else math.inf
         out[2, j] = e
         a_max = max(a_max, e)
         e = 1.0 if sat[j] else 0.0
@@ -513,7 +523,10 @@ class Tiered:
         left = self._left - args[0].size
         if left >= 0:
             self._left = left
-            return self.python(*args)
+            # numpy scalars warn (or raise, under np.seterr) on overflow where the
+            # compiled loop silently gives inf: the same numbers, the same silence
+            with np.errstate(all="ignore"):
+                return self.python(*args)
         self._left = -1
         globals()[self.__name__] = self.compiled
         return self.compiled(*args)

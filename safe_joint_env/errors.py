@@ -44,7 +44,7 @@ class PaperRecoveryWarning(UserWarning):
 #: The modules each optional extra of the package installs (what ``missing_extra`` checks).
 EXTRA_MODULES: dict[str, tuple[str, ...]] = {
     "envs": ("mujoco", "imageio"),
-    "train": ("yaml", "stable_baselines3", "torch", "matplotlib", "tqdm", "rich"),
+    "train": ("yaml", "stable_baselines3", "torch", "matplotlib", "tensorboard", "tqdm", "rich"),
     "video": ("imageio", "imageio_ffmpeg"),
     "ray": ("ray",),
 }

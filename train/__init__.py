@@ -7,6 +7,7 @@ needs before it imports them.
 
 from __future__ import annotations
 
+import itertools
 import sys
 from collections.abc import Sequence
 
@@ -33,7 +34,8 @@ def missing_extras(argv: Sequence[str]) -> tuple[str, str, str] | None:
     extras = list(COMMAND_EXTRAS.get(command or "", ("train",)))
     if command == "evaluate" and any(a == "--video" or a.startswith("--video=") for a in argv):
         extras.append("video")
-    if command == "compare" and ("ray" in argv or "--backend=ray" in argv):
+    backend = [b for a, b in itertools.pairwise(argv) if a == "--backend"]
+    if command == "compare" and ("ray" in backend or "--backend=ray" in argv):
         extras.append("ray")
     for extra in extras:
         module = missing_module(extra)

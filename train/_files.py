@@ -15,7 +15,7 @@ import tempfile
 
 from safe_joint_env.train.config import ConfigError
 
-__all__ = ["refuse_links", "write_bytes_atomic", "write_text_atomic"]
+__all__ = ["new_file_mode", "refuse_links", "write_bytes_atomic", "write_text_atomic"]
 
 
 def refuse_links(folder: pathlib.Path, names: tuple[str, ...]) -> None:
@@ -37,6 +37,7 @@ def write_bytes_atomic(path: pathlib.Path, data: bytes) -> None:
     refuse_links(path.parent, (path.name,))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, new_file_mode())  # as open() would make it (mkstemp: 0600)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -45,6 +46,13 @@ def write_bytes_atomic(path: pathlib.Path, data: bytes) -> None:
     finally:
         if os.path.lexists(tmp):
             os.unlink(tmp)
+
+
+def new_file_mode() -> int:
+    """The mode ``open()`` gives a new file (0666 less the umask), for ``mkstemp``'s 0600 files."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def write_text_atomic(path: pathlib.Path, text: str) -> None:

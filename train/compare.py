@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
-from safe_joint_env.train._files import write_text_atomic
+from safe_joint_env.train._files import write_bytes_atomic, write_text_atomic
 from safe_joint_env.train.config import (
     DEFAULT_INTERVENTION_PENALTY,
     DEFAULT_SHIELD_PROJECTION,
@@ -201,7 +201,7 @@ def run_sweep(
             done, pending = ray.wait(pending, num_returns=1)
             try:
                 results.append(ray.get(done[0]))
-            except (ray.exceptions.WorkerCrashedError, ray.exceptions.RayTaskError) as exc:
+            except ray.exceptions.RayError as exc:  # worker crashed, OOM-killed, node died
                 cfg_dict, run_dir = runs[done[0]]
                 err = f"Ray worker died on every try ({RAY_RETRIES + 1}): {type(exc).__name__}"
                 path = pathlib.Path(run_dir) / ERROR_FILE
@@ -267,10 +267,7 @@ def collect(
     want = (
         None
         if planned is None
-        else {
-            c.name: tuple(getattr(c, k) if k != "env_id" else c.env_id for k in _ROW_KEYS)
-            for c in planned
-        }
+        else {p.name: (*(getattr(p, k) for k in _ROW_KEYS), p.train_on_applied) for p in planned}
     )
     seen: dict[tuple[Any, ...], str] = {}
     rows = []
@@ -294,7 +291,7 @@ def collect(
         ident = tuple(row[k] for k in _ROW_KEYS)
         key = (*ident, bool(c.get("train_on_applied")))
         name = path.parent.name
-        if want is not None and want.get(name) != ident:
+        if want is not None and want.get(name) != key:
             warnings.warn(
                 f"{path.parent}: not a run of this sweep ({', '.join(f'{k}={row[k]!r}' for k in _ROW_KEYS)}); "
                 "left out of the tables",
@@ -542,6 +539,13 @@ CURVE_PANELS = (
 )
 
 
+def _save_figure(fig: Any, path: pathlib.Path) -> None:
+    """PNG through a new file renamed into place (a planted link is refused, not followed)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_bytes_atomic(path, buf.getvalue())
+
+
 def plot(
     out: str | os.PathLike[str], planned: Sequence[RunConfig] | None = None
 ) -> list[pathlib.Path]:
@@ -600,7 +604,7 @@ def plot(
             fig.suptitle(f"{algo.upper()} {env_id}: learning curves ({spread})")
             fig.tight_layout()
             path = out / f"learning_curves_{name}.png"
-            fig.savefig(path, dpi=110)
+            _save_figure(fig, path)
             plt.close(fig)
             files.append(path)
 
@@ -619,7 +623,7 @@ def plot(
         fig.suptitle(f"{algo.upper()} {env_id}: evaluation ({what})")
         fig.tight_layout()
         path = out / f"eval_bars_{name}.png"
-        fig.savefig(path, dpi=110)
+        _save_figure(fig, path)
         plt.close(fig)
         files.append(path)
     return files

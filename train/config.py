@@ -165,12 +165,19 @@ def load_yaml_text(text: str, source: str = "the YAML text") -> Any:
 
 
 def _check_expansion(root: yaml.Node, source: str) -> None:
-    """Refuse a node graph whose expansion (aliases copied out) has too many nodes."""
+    """Refuse a node graph whose expansion (aliases copied out) is too large, or a cycle.
+
+    Each node weighs 1, a scalar also 1 per 100 characters (200k aliases of one long
+    string would expand to gigabytes); a node that contains itself (``&a [*a]``) is an
+    infinite document.
+    """
     sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
     stack: list[tuple[yaml.Node, bool]] = [(root, False)]
     while stack:
         node, done = stack.pop()
-        if id(node) in sizes:
+        key = id(node)
+        if not done and key in sizes:
             continue
         if isinstance(node, yaml.MappingNode):
             children = [n for pair in node.value for n in pair]
@@ -179,16 +186,25 @@ def _check_expansion(root: yaml.Node, source: str) -> None:
         else:
             children = []
         if not done:
+            if key in open_nodes:
+                raise ConfigError(f"Refusing {source}: an alias refers to a node that holds it")
+            open_nodes.add(key)
             stack.append((node, True))
-            stack.extend((c, False) for c in children if id(c) not in sizes)
+            for c in children:
+                if id(c) in open_nodes:
+                    raise ConfigError(f"Refusing {source}: an alias refers to a node that holds it")
+                if id(c) not in sizes:
+                    stack.append((c, False))
             continue
-        total = 1 + sum(sizes.get(id(c), 1) for c in children)
+        own = 1 + (len(node.value) // 100 if isinstance(node, yaml.ScalarNode) else 0)
+        total = own + sum(sizes[id(c)] for c in children)
         if total > YAML_MAX_NODES:
             raise ConfigError(
-                f"Refusing {source}: more than {YAML_MAX_NODES} nodes once its aliases are "
-                "expanded (an alias bomb?)"
+                f"Refusing {source}: more than {YAML_MAX_NODES} nodes (100 characters of a "
+                "scalar count as one) once its aliases are expanded (an alias bomb?)"
             )
-        sizes[id(node)] = total
+        open_nodes.discard(key)
+        sizes[key] = total
 
 
 _SPACES: dict[str, Any] = {}

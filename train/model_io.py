@@ -14,6 +14,8 @@ sandbox. Load only model files you trust (your own runs).
 
 from __future__ import annotations
 
+import io
+import itertools
 import json
 import os
 import pathlib
@@ -46,12 +48,16 @@ _FIXED: dict[str, Any] = {
 
 #: Entries replaced whether pickled or not: ``env`` (an id SB3's load gives ``gym.make``,
 #: which imports the id's module) and the buffer sizes ``_setup_model`` allocates with.
-_INERT: dict[str, Any] = {"env": None, "n_envs": 1, "n_steps": 1, "buffer_size": 1}
+_INERT: dict[str, Any] = {
+    "env": None, "n_envs": 1, "n_steps": 1, "buffer_size": 1, "device": "cpu",
+}  # fmt: skip
 
 
-#: Largest layer width and depth of a network a loaded file or config may ask for.
+#: Largest layer width, depth and weight count (all networks together, hidden layers) of
+#: the policy a loaded file or config may ask for: 5e7 float32 weights are 200 MB.
 MAX_LAYER = 8192
 MAX_LAYERS = 32
+MAX_HIDDEN_WEIGHTS = 50_000_000
 
 
 def check_policy_kwargs(path: pathlib.Path, kwargs: Any) -> None:
@@ -83,6 +89,13 @@ def check_policy_kwargs(path: pathlib.Path, kwargs: Any) -> None:
     n_critics = kwargs.get("n_critics", 1)
     if not (isinstance(n_critics, int) and 1 <= n_critics <= 16):
         raise ConfigError(f"The n_critics of {path} must be in [1, 16], got {n_critics!r}")
+    # hidden-to-hidden weights of every network: actor, critics and their targets
+    weights = sum(sum(a * b for a, b in itertools.pairwise(w)) for w in lists if w)
+    if weights * 2 * (n_critics + 1) > MAX_HIDDEN_WEIGHTS:
+        raise ConfigError(
+            f"The networks of {path} (net_arch {arch!r}, n_critics {n_critics}) would hold "
+            f"more than {MAX_HIDDEN_WEIGHTS} weights: refusing to build them"
+        )
 
 
 def save_model(model: Any, path: str | os.PathLike[str]) -> pathlib.Path:
@@ -92,12 +105,13 @@ def save_model(model: Any, path: str | os.PathLike[str]) -> pathlib.Path:
     """
     import tempfile
 
-    from safe_joint_env.train._files import refuse_links
+    from safe_joint_env.train._files import new_file_mode, refuse_links
 
     path = pathlib.Path(path)
     refuse_links(path.parent, (path.name,))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, new_file_mode())
         with os.fdopen(fd, "wb") as f:  # a new file (O_EXCL): no planted link is followed
             model.save(f)
             f.flush()
@@ -109,15 +123,33 @@ def save_model(model: Any, path: str | os.PathLike[str]) -> pathlib.Path:
     return path
 
 
-def read_model_data(path: str | os.PathLike[str]) -> dict[str, Any]:
+def read_model_bytes(path: str | os.PathLike[str]) -> bytes:
+    """The bytes of a model file, read once (the checks and the load see the same file)."""
+    path = pathlib.Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_MEMBER_BYTES:
+            raise ConfigError(f"The model {path} has {size} bytes, more than {MAX_MEMBER_BYTES}")
+        with open(path, "rb") as f:
+            return f.read(MAX_MEMBER_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"Cannot read the model {path}: {exc}") from exc
+
+
+def read_model_data(path: str | os.PathLike[str], blob: bytes | None = None) -> dict[str, Any]:
     """The JSON ``data`` entry of an SB3 ``model.zip``, read as plain JSON (nothing unpickled).
+
+    ``blob``: the file's bytes when already read (`read_model_bytes`); ``path`` then
+    only names it in messages.
 
     Raises:
         ConfigError: not a zip file, or no SB3 ``data``/``policy.pth`` entry.
     """
     path = pathlib.Path(path)
+    if blob is None:
+        blob = read_model_bytes(path)
     try:
-        with zipfile.ZipFile(path) as archive:
+        with zipfile.ZipFile(io.BytesIO(blob)) as archive:
             names = set(archive.namelist())
             if "data" not in names or "policy.pth" not in names:
                 raise ConfigError(
@@ -218,7 +250,8 @@ def load_model(
     from safe_joint_env.train.run import _algo_class
 
     path = pathlib.Path(path)
-    data = read_model_data(path)
+    blob = read_model_bytes(path)  # one read: what is checked is what is loaded
+    data = read_model_data(path, blob)
     cls = _algo_class(algo, train_on_applied)
     if policy not in cls.policy_aliases:
         raise ConfigError(
@@ -252,6 +285,7 @@ def load_model(
     if policy_kwargs is not None:
         trusted["policy_kwargs"] = dict(policy_kwargs)
     stored_kwargs = data.get("policy_kwargs")
+    # the network SB3 will build: the run's policy_kwargs, else the file's plain ones
     check_policy_kwargs(
         path, trusted.get("policy_kwargs", stored_kwargs if not _pickled(stored_kwargs) else None)
     )
@@ -273,12 +307,15 @@ def load_model(
     for key, value in _INERT.items():
         if key in data:
             custom[key] = value
+    if "policy_kwargs" in trusted and "policy_kwargs" in data:
+        custom["policy_kwargs"] = trusted["policy_kwargs"]  # the run's, pickled or not
+    _check_variable_names(path, blob, cls)
     if custom.get("lr_schedule", 0) is None:
         from stable_baselines3.common.utils import FloatSchedule
 
         custom["lr_schedule"] = FloatSchedule(float(trusted["learning_rate"]) or 0.0)
     try:
-        model = cls.load(path, env=None, device="cpu", custom_objects=custom)
+        model = cls.load(io.BytesIO(blob), env=None, device="cpu", custom_objects=custom)
     except pickle.UnpicklingError as exc:  # torch.load(weights_only=True) refused an object
         text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()  # torch's bold markup
         first = text.splitlines()[0] if text else repr(exc)
@@ -293,6 +330,38 @@ def load_model(
         raise ConfigError(f"Cannot load the model {path} as {cls.__name__}: {exc}") from exc
     _check_torch_variables(path, model)
     return model
+
+
+def _check_variable_names(path: pathlib.Path, blob: bytes, cls: Any) -> None:
+    """Refuse extra tensors (``pytorch_variables.pth``) that the algorithm does not have.
+
+    SB3 sets each listed name on the model (``recursive_setattr``) after the weights'
+    shape check: a name such as ``policy.action_net.weight`` would replace a layer.
+    """
+    import torch
+
+    with zipfile.ZipFile(io.BytesIO(blob)) as archive:
+        if "pytorch_variables.pth" not in archive.namelist():
+            return
+        raw = archive.read("pytorch_variables.pth")
+    try:
+        variables = torch.load(io.BytesIO(raw), weights_only=True, map_location="cpu")
+    except Exception as exc:  # torch's restricted unpickler refused something
+        first = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().splitlines()[:1]
+        raise ConfigError(
+            f"The model {path} has a pytorch_variables.pth that is not plain tensors; refusing "
+            f"it (model files are code: load only trusted files): {' '.join(first)}"
+        ) from exc
+    from stable_baselines3 import SAC
+
+    allowed = {"log_ent_coef"} if issubclass(cls, SAC) else set()
+    names = set(variables) if isinstance(variables, dict) else {"<not a mapping>"}
+    unknown = sorted(names - allowed)
+    if unknown:
+        raise ConfigError(
+            f"The model {path} sets tensors {unknown} that {cls.__name__} does not have "
+            f"(allowed: {sorted(allowed)})"
+        )
 
 
 def _check_torch_variables(path: pathlib.Path, model: Any) -> None:

@@ -731,6 +731,22 @@ def evaluate_model(
     return out
 
 
+class Checkpoints(BaseCallback):
+    """Checkpoints ``model_<steps>_steps.zip`` every ``every`` calls (SB3's names).
+
+    Each is written atomically and never through a planted link (`save_model`).
+    """
+
+    def __init__(self, folder: pathlib.Path, every: int) -> None:
+        super().__init__()
+        self.folder, self.every = folder, every
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.every == 0:
+            save_model(self.model, self.folder / f"model_{self.num_timesteps}_steps.zip")
+        return True
+
+
 def _logger(run_dir: pathlib.Path, tensorboard_log: Any, name: str) -> Any:
     """SB3 logger: progress.csv and TensorBoard in the run folder, TensorBoard in ``tensorboard_log``/name too."""
     from stable_baselines3.common.logger import Logger, make_output_format
@@ -826,13 +842,8 @@ def train_run(
                 verbose=0,
             ))  # fmt: skip
         if save_freq > 0:
-            from stable_baselines3.common.callbacks import CheckpointCallback
-
             (run_dir / "checkpoints").mkdir(exist_ok=True)
-            callbacks.append(CheckpointCallback(
-                save_freq=max(save_freq // n_envs, 1), save_path=str(run_dir / "checkpoints"),
-                name_prefix="model",
-            ))  # fmt: skip
+            callbacks.append(Checkpoints(run_dir / "checkpoints", max(save_freq // n_envs, 1)))
         t0 = time.perf_counter()
         model.learn(total_timesteps=resolved["n_timesteps"], callback=callbacks)
         wall = time.perf_counter() - t0

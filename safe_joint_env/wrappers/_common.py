@@ -703,7 +703,9 @@ def measurement(
     if shape is None:
         return a
     try:
-        np.broadcast_shapes(a.shape, shape)
+        if a.size == 0:
+            raise ValueError
+        np.broadcast_to(a, shape)  # one way: a scalar or (n,) for (n,), never wider
     except ValueError:
         raise ValueError(
             f"Expected info[{key!r}] to have shape {shape} (or broadcast to it), got {a.shape}"

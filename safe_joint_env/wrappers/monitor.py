@@ -130,19 +130,22 @@ def step_excess(
         q_lo = q_hi = q
         v = np.abs(dq)
     w = info.get("disturbance_w")
+    w_ok: Any = True
     if "acc_realised_abs_max" in info:
-        acc = np.asarray(info["acc_realised_abs_max"], dtype=np.float64)
+        acc = raw = np.asarray(info["acc_realised_abs_max"], dtype=np.float64)
         if w is not None:
-            acc = acc - np.abs(np.asarray(w, dtype=np.float64))
+            w = np.asarray(w, dtype=np.float64)
+            acc, w_ok = acc - np.abs(w), np.isfinite(w)
     elif "acc_command" in info:
-        acc = np.asarray(info["acc_command"], dtype=np.float64)
+        acc = raw = np.asarray(info["acc_command"], dtype=np.float64)
         if w is not None:
-            acc = acc - np.asarray(w, dtype=np.float64)
+            w = np.asarray(w, dtype=np.float64)
+            acc, w_ok = acc - w, np.isfinite(w)
         acc = np.abs(acc)
     elif "shield_acc_applied" in info:
-        acc = np.abs(np.asarray(info["shield_acc_applied"], dtype=np.float64))
+        acc = np.abs(raw := np.asarray(info["shield_acc_applied"], dtype=np.float64))
     else:
-        acc = np.zeros_like(q_hi)
+        acc = raw = np.zeros_like(q_hi)
     sat = info.get("torque_saturated")
     torque = np.zeros_like(q_hi) if sat is None else np.asarray(sat, dtype=bool).astype(np.float64)
     zero = 0.0
@@ -158,10 +161,16 @@ def step_excess(
         velocity = np.where(
             np.asarray(saturated, dtype=bool), np.maximum(velocity, _MARK), velocity
         )
+    # An infinite (or NaN) report is not a measurement of a safe step: +inf excess
+    inf = np.inf
+    position = np.where(np.isfinite(q_lo) & np.isfinite(q_hi), position, inf)
+    velocity = np.where(np.isfinite(v), velocity, inf)
+    acceleration = np.maximum(acc - limits.ddq_max, zero)
+    acceleration = np.where(np.isfinite(raw) & w_ok, acceleration, inf)
     return {
         "position": position,
         "velocity": velocity,
-        "acceleration": np.maximum(acc - limits.ddq_max, zero),
+        "acceleration": acceleration,
         "torque": torque,
     }
 

@@ -256,3 +256,71 @@ def test_the_bounded_yaml_reader_keeps_merge_keys_and_limits_size(tmp_path):
         read_yaml(big)
     with pytest.raises(ConfigError, match="nested too deeply"):
         load_yaml_text("[" * 50_000 + "]" * 50_000)
+
+
+def test_a_self_referencing_alias_is_refused_not_looped():
+    from safe_joint_env.train.config import ConfigError, load_yaml_text
+
+    for text in ("&a [*a]", "a: &a {b: *a}", "x: &x [1, [2, *x]]"):
+        with pytest.raises(ConfigError, match="refers to a node that holds it"):
+            load_yaml_text(text)
+    long = 'a: &a "' + "x" * 10_000 + '"\nb: [' + ",".join(["*a"] * 5000) + "]"
+    with pytest.raises(ConfigError, match="100 characters of a scalar count as one"):
+        load_yaml_text(long)
+
+
+def test_network_sizes_in_the_model_file_are_bounded_or_replaced(tiny_run, tmp_path, capsys):
+    d = _copy_run(tiny_run, tmp_path)
+    _set_data(d / "model.zip", policy_kwargs={"net_arch": [100_000, 100_000]})
+    # the run's config names its policy_kwargs: those are built, not the file's
+    assert main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"]) == 0
+    capsys.readouterr()
+    (d / "config.yaml").unlink()  # a plain model: the file's kwargs would be built
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--model", str(d / "model.zip"), "--algo", "ppo",
+              "--env", "SafeJoint/SingleJoint-v0", "--episodes", "1"])  # fmt: skip
+    assert exc.value.code == 2 and "layer widths in [1, 8192]" in capsys.readouterr().err
+    _set_data(d / "model.zip", policy_kwargs={"net_arch": [8192] * 8})  # wide enough in total
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--model", str(d / "model.zip"), "--algo", "ppo",
+              "--env", "SafeJoint/SingleJoint-v0", "--episodes", "1"])  # fmt: skip
+    assert exc.value.code == 2 and "would hold more than" in capsys.readouterr().err
+
+
+def test_extra_tensors_the_algorithm_does_not_have_are_refused(tiny_run, tmp_path, capsys):
+    import io
+
+    import torch
+
+    d = _copy_run(tiny_run, tmp_path)
+    buf = io.BytesIO()
+    torch.save({"policy.action_net.weight": torch.zeros(3)}, buf)
+    _rewrite(d / "model.zip", **{"pytorch_variables.pth": buf.getvalue()})
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--model", str(d / "model.zip"), "--episodes", "1"])
+    assert "that PPO does not have" in capsys.readouterr().err
+
+
+def test_run_files_get_the_usual_mode_and_figures_refuse_links(tmp_path):
+    from safe_joint_env.train.compare import _save_figure
+    from safe_joint_env.train.config import ConfigError
+
+    write_json_atomic(tmp_path / "m.json", {"a": 1})
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert (tmp_path / "m.json").stat().st_mode & 0o777 == 0o666 & ~mask
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    victim = tmp_path / "victim.png"
+    victim.write_bytes(b"precious")
+    (tmp_path / "eval_bars_x.png").symlink_to(victim)
+    with pytest.raises(ConfigError, match="symbolic link"):
+        _save_figure(fig, tmp_path / "eval_bars_x.png")
+    assert victim.read_bytes() == b"precious"
+    _save_figure(fig, tmp_path / "fresh.png")
+    assert (tmp_path / "fresh.png").read_bytes()[:4] == b"\x89PNG"
+    plt.close(fig)

@@ -101,3 +101,32 @@ def test_the_vector_shield_fails_closed_too():
     venv.reset(seed=0)
     _, _, _, _, infos = venv.step(np.zeros((2, 2)))
     assert infos["disturbance_over_budget"].tolist() == [True, True]
+
+
+@pytest.mark.parametrize("value", [np.empty((0, 2)), [], np.zeros((3, 2))])
+def test_empty_or_wider_measurements_are_errors(value):
+    with pytest.raises(ValueError, match="info\\['acc_error_max'\\]"):
+        disturbance_over_budget({"acc_error_max": value}, np.ones(2))
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        {"joint_q_min": np.array([np.inf, 0.0]), "joint_q_max": np.array([-np.inf, 0.0])},
+        {"joint_dq_abs_max": np.array([-np.inf, 0.0])},
+        {"disturbance_w": np.array([np.inf, 0.0])},
+        {"acc_realised_abs_max": np.array([np.nan, 0.0])},
+    ],
+)
+def test_the_monitor_counts_infinite_reports_as_violations(values):
+    from safe_joint_env.wrappers.monitor import step_excess
+
+    base = AccelerationControlStub(RecordingIntegratorEnv(n=2, dt=0.05), LIM)
+    env = JointLimitMonitor(Tamper(base, **values))
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert info["cost"] == 1.0
+    # the numpy reference agrees with the compiled step
+    ex = step_excess({**info, **values}, LIM, None)
+    for kind in ("position", "velocity", "acceleration"):
+        np.testing.assert_array_equal(ex[kind], info[f"violation_{kind}"])
