@@ -349,8 +349,9 @@ def _check_variable_names(path: pathlib.Path, blob: bytes, cls: Any) -> None:
     except Exception as exc:  # torch's restricted unpickler refused something
         first = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().splitlines()[:1]
         raise ConfigError(
-            f"The model {path} has a pytorch_variables.pth that is not plain tensors; refusing "
-            f"it (model files are code: load only trusted files): {' '.join(first)}"
+            f"The model {path} has a weights file (*.pth) with objects other than tensors "
+            "(pytorch_variables.pth); refusing to unpickle it (model files are code: load "
+            f"only trusted files): {' '.join(first)}"
         ) from exc
     from stable_baselines3 import SAC
 

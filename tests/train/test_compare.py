@@ -100,12 +100,12 @@ def _figures(monkeypatch, out):
     """compare.plot(out) with the figures kept (savefig recorded) and warnings as errors."""
     import warnings
 
-    from matplotlib.figure import Figure
+    from safe_joint_env.train import compare
     from safe_joint_env.train.compare import plot
 
     figs = []
     monkeypatch.setattr(
-        Figure, "savefig", lambda self, path, **kw: figs.append((pathlib.Path(path).name, self))
+        compare, "_save_figure", lambda fig, path: figs.append((pathlib.Path(path).name, fig))
     )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
