@@ -7,12 +7,15 @@ import pathlib
 import shutil
 from typing import Any
 
+from mkdocs.plugins import event_priority
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 #: The installed layout (``envs/`` and ``train/`` are ``safe_joint_env.envs``/``.train``) as
 #: links, so that mkdocstrings' static analysis finds every module (mkdocs.yml ``paths``).
 SRC = ROOT / "docs" / ".build-src"
 
 
+@event_priority(100)  # before mkdocstrings reads its search paths (a missing one is dropped)
 def on_config(config: Any, **_: Any) -> Any:
     """Lay out ``docs/.build-src/safe_joint_env`` as the package installs."""
     pkg = SRC / "safe_joint_env"

@@ -177,6 +177,9 @@ def zoh_loop(q, dq, acc, dt, q1, dq1, q_lo, q_hi, dq_abs):
 
 #: ``excess_loop``'s ``acc_mode``: which acceleration a step reports (see the monitor).
 ACC_REALISED, ACC_COMMAND, ACC_APPLIED, ACC_NONE = 0, 1, 2, 3
+#: Rows of ``excess_loop``'s ``lim`` (4, n) and ``out`` (4, n) arrays.
+L_QMIN, L_QMAX, L_DQMAX, L_DDQMAX = 0, 1, 2, 3
+EX_POSITION, EX_VELOCITY, EX_ACCELERATION, EX_TORQUE = 0, 1, 2, 3
 
 
 def excess_loop(q_lo, q_hi, v, acc, w, sat, lim, acc_mode, out):
@@ -205,14 +208,14 @@ def excess_loop(q_lo, q_hi, v, acc, w, sat, lim, acc_mode, out):
         if not (math.isfinite(lo) and math.isfinite(hi)):
             e = math.inf  # an infinite or NaN extreme is not a safe step
         else:
-            up = hi - lim[1, j]
-            down = lim[0, j] - lo
+            up = hi - lim[L_QMAX, j]
+            down = lim[L_QMIN, j] - lo
             e = max(max(up, down), 0.0)
-        out[0, j] = e
+        out[EX_POSITION, j] = e
         p_max = max(p_max, e)
         vj = v[j]
-        e = max(vj - lim[2, j], 0.0) if math.isfinite(vj) else math.inf
-        out[1, j] = e
+        e = max(vj - lim[L_DQMAX, j], 0.0) if math.isfinite(vj) else math.inf
+        out[EX_VELOCITY, j] = e
         v_max = max(v_max, e)
         raw = acc[j]
         wj = w[j]
@@ -228,11 +231,11 @@ def excess_loop(q_lo, q_hi, v, acc, w, sat, lim, acc_mode, out):
         else:
             ok = True
             a = 0.0
-        e = max(a - lim[3, j], 0.0) if ok else math.inf
-        out[2, j] = e
+        e = max(a - lim[L_DDQMAX, j], 0.0) if ok else math.inf
+        out[EX_ACCELERATION, j] = e
         a_max = max(a_max, e)
         e = 1.0 if sat[j] else 0.0
-        out[3, j] = e
+        out[EX_TORQUE, j] = e
         t_max = max(t_max, e)
     return p_max, v_max, a_max, t_max
 
@@ -270,7 +273,7 @@ def shield_row(
         if not (math.isfinite(qi) and math.isfinite(dqi)):
             bad_states += 1
             continue
-        ddq = params[3, j]
+        ddq = params[P_DDQMAX, j]
         r = _joint_bounds(qi, dqi, params, j, dt, inv_dt, naive, True)
         lo = r[0]
         hi = r[1]
@@ -296,14 +299,14 @@ def shield_row(
             if applied != proposed:
                 intervened = True
         viable_all = viable_all and r[4]
-        out[0, i, j] = lo
-        out[1, i, j] = hi
-        out[2, i, j] = proposed
-        out[3, i, j] = applied
-        out[4, i, j] = applied * half[j] / ddq + center[j]
-        out[5, i, j] = r[2]
-        out[6, i, j] = r[3]
-        out[7, i, j] = r[4]
+        out[OUT_LOWER, i, j] = lo
+        out[OUT_UPPER, i, j] = hi
+        out[OUT_PROPOSED, i, j] = proposed
+        out[OUT_APPLIED, i, j] = applied
+        out[OUT_ACTION, i, j] = applied * half[j] / ddq + center[j]
+        out[OUT_ACTIVE_LOWER, i, j] = r[2]
+        out[OUT_ACTIVE_UPPER, i, j] = r[3]
+        out[OUT_VIABLE, i, j] = r[4]
     return bad_states, invalid, math.sqrt(corr2), intervened, viable_all
 
 
@@ -313,6 +316,8 @@ def shield_row(
 #: buffer keeps the compiled call at five arguments (its dispatch cost grows with each).
 WORK_CFG = PARAM_ROWS + 2
 WORK_SCALARS = 4
+#: Offsets of the scalars after the rows (slot 1 is unused).
+WORK_DT, WORK_SCALE, WORK_BRAKE = 0, 2, 3
 
 
 def shield_step(q, dq, action, work, naive):
@@ -326,12 +331,12 @@ def shield_step(q, dq, action, work, naive):
     n = q.shape[0]
     k = WORK_CFG * n
     p = work[:k].reshape((WORK_CFG, n))
-    dt = work[k]
-    brake = work[k + 3] != 0.0
+    dt = work[k + WORK_DT]
+    brake = work[k + WORK_BRAKE] != 0.0
     out = work[k + WORK_SCALARS : k + WORK_SCALARS + OUT_ROWS * n].reshape((OUT_ROWS, 1, n))
     bs, invalid, corr, intervened, viable = _shield_row(
         q, dq, action, p[:PARAM_ROWS], dt, 1.0 / dt, naive, p[PARAM_ROWS], p[PARAM_ROWS + 1],
-        work[k + 2] != 0.0, brake, out, 0,
+        work[k + WORK_SCALE] != 0.0, brake, out, 0,
     )  # fmt: skip
     bad = bs + 1 if invalid and not brake else bs
     is_naive = naive is not None and naive
@@ -372,10 +377,10 @@ def shield_loop(q, dq, action, params, dt, naive, center, half, scale, brake_inv
         bad_states += bs
         if invalid and not brake_invalid:
             bad_actions += 1
-        flags[0, i] = corr
-        flags[1, i] = intervened
-        flags[2, i] = viable
-        flags[3, i] = invalid
+        flags[FLAG_CORRECTION, i] = corr
+        flags[FLAG_INTERVENED, i] = intervened
+        flags[FLAG_VIABLE, i] = viable
+        flags[FLAG_INVALID, i] = invalid
     return bad_states, bad_actions
 
 

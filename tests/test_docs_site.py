@@ -14,6 +14,9 @@ ROLE = re.compile(r":(class|meth|func|data|mod|attr|exc|obj|ref):`?")
 @pytest.mark.slow
 def test_site_builds_with_cross_references_and_no_raw_roles(tmp_path):
     pytest.importorskip("mkdocs")
+    import shutil
+
+    shutil.rmtree(ROOT / "docs" / ".build-src", ignore_errors=True)  # a first build, as in CI
     out = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path)],
         cwd=ROOT, capture_output=True, text=True, timeout=900,

@@ -739,8 +739,10 @@ def make_work(
     work[: _kernel.PARAM_ROWS * n] = bounds._kparams.reshape(-1)
     work[lay["center"] : lay["center"] + n] = center
     work[lay["half"] : lay["half"] + n] = half
-    # dt, (unused), scale, brake: the slots _kernel.shield_step reads
-    work[lay["cfg"] : lay["cfg"] + _kernel.WORK_SCALARS] = (bounds.dt, 0.0, scale, brake)
+    cfg = lay["cfg"]  # the scalar slots _kernel.shield_step reads
+    work[cfg + _kernel.WORK_DT] = bounds.dt
+    work[cfg + _kernel.WORK_SCALE] = scale
+    work[cfg + _kernel.WORK_BRAKE] = brake
     return work
 
 

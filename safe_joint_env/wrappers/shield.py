@@ -240,9 +240,9 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         """Views of the kernel's out rows in ``self._work`` (see ``_common.work_layout``)."""
         n = self.joint_limits.n
         o = work_layout(n)["out"]
-        self._out_view = self._work[o : o + 8 * n]
-        self._act_view = self._work[o + 4 * n : o + 5 * n]
-        self._app_view = self._work[o + 3 * n : o + 4 * n]
+        self._out_view = self._work[o : o + _kernel.OUT_ROWS * n]
+        self._act_view = self._work[o + _kernel.OUT_ACTION * n : o + (_kernel.OUT_ACTION + 1) * n]
+        self._app_view = self._work[o + _kernel.OUT_APPLIED * n : o + (_kernel.OUT_APPLIED + 1) * n]
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # deepcopy/pickle copy the views apart from the copied work buffer: bind them anew

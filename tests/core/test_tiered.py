@@ -130,7 +130,9 @@ def _check_shield(lim, dt, w, q, dq, action, scale, brake):
                 work[: _kernel.PARAM_ROWS * n] = params.reshape(-1)
                 work[_kernel.PARAM_ROWS * n : (_kernel.PARAM_ROWS + 1) * n] = center
                 work[(_kernel.PARAM_ROWS + 1) * n : k] = half
-                work[k : k + 4] = (dt, 0.0, scale, brake)
+                work[k + _kernel.WORK_DT] = dt
+                work[k + _kernel.WORK_SCALE] = scale
+                work[k + _kernel.WORK_BRAKE] = brake
                 works.append(work)
             _eq(
                 py(q[i], dq[i], action[i], works[0], flag),
