@@ -50,6 +50,8 @@ _FIXED: dict[str, Any] = {
 #: which imports the id's module) and the buffer sizes ``_setup_model`` allocates with.
 _INERT: dict[str, Any] = {
     "env": None, "n_envs": 1, "n_steps": 1, "buffer_size": 1, "device": "cpu",
+    # a HER run's buffer kwargs (n_sampled_goal, ...) would reach the default buffer
+    "replay_buffer_kwargs": {}, "rollout_buffer_kwargs": {},
 }  # fmt: skip
 
 

@@ -130,6 +130,12 @@ def test_her_by_name_trains_on_the_goal_observation(tmp_path):
     stored = json.loads((tmp_path / "run" / "metrics.json").read_text())["config"]
     assert stored["env_kwargs"] == {"observation": "goal"}
     assert stored["algo_kwargs"]["replay_buffer_class"] == "HerReplayBuffer"
+    # the saved HER model evaluates (its buffer settings are inert for prediction)
+    from safe_joint_env.train.cli import main
+
+    assert (
+        main(["evaluate", "--model", str(tmp_path / "run" / "model.zip"), "--episodes", "1"]) == 0
+    )
 
 
 @pytest.mark.parametrize("shield", ["penalty", "lagrangian"])
