@@ -119,6 +119,7 @@ def main() -> None:
     lo = np.empty_like(qb)
     hi = np.empty_like(qb)
     batch_out = median_ns(lambda: bounds(qb, dqb, out=(lo, hi)), 7) / qb.size
+    batch_fun = median_ns(lambda: acc_bounds(qb, dqb, PANDA, DT, w_max=w), 7) / qb.size
     qx = rng.uniform(PANDA.q_min, PANDA.q_max, (args.batch, 7))
     dqx = rng.uniform(-PANDA.dq_max, PANDA.dq_max, (args.batch, 7))
     batch_x = median_ns(lambda: bounds(qx, dqx), 7) / qx.size
@@ -161,6 +162,8 @@ def main() -> None:
           f"| {base:.0f} ns/joint | {base / batch:.0f}x |")  # fmt: skip
     print(f"| (b) same, into preallocated `out=(lower, upper)` | {batch_out:.2f} ns/joint "
           f"| {base:.0f} ns/joint | {base / batch_out:.0f}x |")  # fmt: skip
+    print(f"| (b) same, functional `acc_bounds(q, dq, limits, dt, w_max=w)` | {batch_fun:.2f} "
+          f"ns/joint | the object call: {batch:.2f} ns/joint | {batch_fun / batch:.2f}x |")  # fmt: skip
     print(f"| (b) batch {args.batch:.0e} x 7, uniform in the feasible box | {batch_x:.2f} ns/joint "
           f"| | |")  # fmt: skip
     print(f"| (b) same, single-threaded kernel | {serial:.2f} ns/joint | {base:.0f} ns/joint "
