@@ -15,23 +15,16 @@ from safe_joint_env.errors import install_hint, missing_module
 
 __all__ = ["main", "missing_extras"]
 
-#: The extras each subcommand needs (``--video`` adds ``video``, ``--backend ray`` ``ray``).
-COMMAND_EXTRAS: dict[str, tuple[str, ...]] = {
-    "train": ("train",),
-    "evaluate": ("train",),
-    "compare": ("train",),
-    "reproduce": ("train",),
-}
-
 
 def missing_extras(argv: Sequence[str]) -> tuple[str, str, str] | None:
     """``(command, extra, module)`` for the first extra ``argv`` needs that is missing.
 
-    The command is the first argument that is not an option (``None`` for bare
-    ``--help``, which needs the ``train`` extra too: the parser lists its choices).
+    Every command needs the ``train`` extra (bare ``--help`` too: the parser lists the
+    choices from its configuration); ``evaluate --video`` adds ``video`` and ``compare
+    --backend ray`` adds ``ray``. The command is the first argument that is not an option.
     """
     command = next((a for a in argv if not a.startswith("-")), None)
-    extras = list(COMMAND_EXTRAS.get(command or "", ("train",)))
+    extras = ["train"]
     if command == "evaluate" and any(a == "--video" or a.startswith("--video=") for a in argv):
         extras.append("video")
     backend = [b for a, b in itertools.pairwise(argv) if a == "--backend"]

@@ -9,13 +9,22 @@ itself, not its target); a link where a run file or folder belongs is refused.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 import tempfile
+from collections.abc import Iterator
+from typing import BinaryIO
 
 from safe_joint_env.train.config import ConfigError
 
-__all__ = ["new_file_mode", "refuse_links", "write_bytes_atomic", "write_text_atomic"]
+__all__ = [
+    "atomic_file",
+    "new_file_mode",
+    "refuse_links",
+    "write_bytes_atomic",
+    "write_text_atomic",
+]
 
 
 def refuse_links(folder: pathlib.Path, names: tuple[str, ...]) -> None:
@@ -31,21 +40,32 @@ def refuse_links(folder: pathlib.Path, names: tuple[str, ...]) -> None:
             )
 
 
-def write_bytes_atomic(path: pathlib.Path, data: bytes) -> None:
-    """Write ``data`` to ``path``: a new file beside it, flushed, then renamed over it."""
+@contextlib.contextmanager
+def atomic_file(path: pathlib.Path) -> Iterator[BinaryIO]:
+    """A new binary file beside ``path``, flushed and renamed over it when the block ends.
+
+    A link at ``path`` (or the folder) is refused; an error in the block leaves the old
+    file (or none) and no temporary file.
+    """
     path = pathlib.Path(path)
     refuse_links(path.parent, (path.name,))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.fchmod(fd, new_file_mode())  # as open() would make it (mkstemp: 0600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        with os.fdopen(fd, "wb") as f:  # a new file (O_EXCL): no planted link is followed
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         if os.path.lexists(tmp):
             os.unlink(tmp)
+
+
+def write_bytes_atomic(path: pathlib.Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through `atomic_file`."""
+    with atomic_file(path) as f:
+        f.write(data)
 
 
 def new_file_mode() -> int:

@@ -122,6 +122,22 @@ YAML_MAX_BYTES = 4 * 2**20
 YAML_MAX_NODES = 200_000
 
 
+def read_bounded(path: pathlib.Path, limit: int, what: str) -> bytes:
+    """The bytes of ``path``, or a `ConfigError` ``"<what>: N bytes, more than <limit>"``.
+
+    The size is checked before reading and again on what was read (a file that grew).
+    OSError (a missing file too) propagates.
+    """
+    size = path.stat().st_size
+    if size <= limit:
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+        size = len(data)
+    if size > limit:
+        raise ConfigError(f"{what}: {size} bytes, more than {limit}")
+    return data
+
+
 def read_yaml(path: str | os.PathLike[str]) -> Any:
     """``yaml.safe_load`` of a file, refusing one too large or expanding past the limits.
 
@@ -132,11 +148,7 @@ def read_yaml(path: str | os.PathLike[str]) -> Any:
     """
     path = pathlib.Path(path)
     try:
-        size = path.stat().st_size
-        if size > YAML_MAX_BYTES:
-            raise ConfigError(f"Refusing {path}: {size} bytes, more than {YAML_MAX_BYTES}")
-        with open(path, "rb") as f:
-            text = f.read(YAML_MAX_BYTES + 1).decode()
+        text = read_bounded(path, YAML_MAX_BYTES, f"Refusing {path}").decode()
         return load_yaml_text(text, str(path))
     except FileNotFoundError:
         raise

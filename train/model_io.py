@@ -25,7 +25,7 @@ import zipfile
 from typing import Any
 
 import gymnasium as gym
-from safe_joint_env.train.config import ConfigError
+from safe_joint_env.train.config import ConfigError, read_bounded
 
 __all__ = ["load_model", "read_model_data", "save_model"]
 
@@ -105,23 +105,11 @@ def save_model(model: Any, path: str | os.PathLike[str]) -> pathlib.Path:
 
     A crash or a full disk leaves the previous file (or none), never a truncated zip.
     """
-    import tempfile
-
-    from safe_joint_env.train._files import new_file_mode, refuse_links
+    from safe_joint_env.train._files import atomic_file
 
     path = pathlib.Path(path)
-    refuse_links(path.parent, (path.name,))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, new_file_mode())
-        with os.fdopen(fd, "wb") as f:  # a new file (O_EXCL): no planted link is followed
-            model.save(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
+    with atomic_file(path) as f:
+        model.save(f)
     return path
 
 
@@ -129,11 +117,7 @@ def read_model_bytes(path: str | os.PathLike[str]) -> bytes:
     """The bytes of a model file, read once (the checks and the load see the same file)."""
     path = pathlib.Path(path)
     try:
-        size = path.stat().st_size
-        if size > MAX_MEMBER_BYTES:
-            raise ConfigError(f"The model {path} has {size} bytes, more than {MAX_MEMBER_BYTES}")
-        with open(path, "rb") as f:
-            return f.read(MAX_MEMBER_BYTES + 1)
+        return read_bounded(path, MAX_MEMBER_BYTES, f"The model {path} has")
     except OSError as exc:
         raise ConfigError(f"Cannot read the model {path}: {exc}") from exc
 
