@@ -31,6 +31,7 @@ from safe_joint_env.train.config import (
     check_env_id,
     check_intervention_penalty,
     check_output_path,
+    check_seed_use,
     default_policy,
     parse_overrides,
 )
@@ -134,8 +135,11 @@ def _presets_text() -> str:
         steps = p["timesteps"] if p["timesteps"] is not None else "the YAML's n_timesteps"
         lines.append(
             f"  {name}: algos {' '.join(p['algos'])}; envs {' '.join(p['envs'])}; shields "
-            f"{' '.join(p['shields'])}; seeds {' '.join(map(str, p['seeds']))}; timesteps {steps}; "
-            f"eval episodes {p['eval_episodes']}"
+            f"{' '.join(p['shields'])}; seeds {' '.join(map(str, p['seeds']))}"
+            + "".join(
+                f" ({k}: {' '.join(map(str, v))})" for k, v in p.get("shield_seeds", {}).items()
+            )
+            + f"; timesteps {steps}; eval episodes {p['eval_episodes']}"
         )
     return (
         "\n".join(lines)
@@ -270,6 +274,7 @@ def cmd_train(args: argparse.Namespace, command: str) -> int:
         adapters_file=args.adapters_file,
     )  # fmt: skip
     check_env_id(args.env, cfg.gym_packages)
+    check_seed_use(cfg, args.hyperparams_file)
     cfg.resolved(args.hyperparams_file)  # fail early on a bad file or hyperparameter
     out = check_output_path(args.out or os.path.join("runs", cfg.name))
     from safe_joint_env.train.run import train_run
@@ -282,9 +287,10 @@ def cmd_train(args: argparse.Namespace, command: str) -> int:
     m = train_run(cfg, out, hyperparams_file=args.hyperparams_file, command=command,
                   progress_bar=not args.no_progress, eval_freq=args.eval_freq,
                   save_freq=args.save_freq, tensorboard_log=args.tensorboard_log)  # fmt: skip
-    from safe_joint_env.train.run import strict_json
+    from safe_joint_env.train.run import EVALUATIONS, strict_json
 
-    print(strict_json({"run": str(out), "train": m["train"], "eval": m.get("eval", {})}))
+    evals = {k: m[k] for k in EVALUATIONS if k in m}
+    print(strict_json({"run": str(out), "train": m["train"], **evals}))
     return 0
 
 
@@ -374,7 +380,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     if args.episodes < 1:
         raise ConfigError(f"Expected --episodes >= 1, got {args.episodes}")
     if args.seed is None:
-        from safe_joint_env.train.run import eval_seed
+        from safe_joint_env.train.seeds import eval_seed
 
         run_seed = run_cfg.get("seed", 0)
         args.seed = eval_seed(run_seed if isinstance(run_seed, int) else 0)
@@ -479,7 +485,9 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
 
     sweep = Sweep(
         algos=args.algos or preset["algos"], envs=envs, shields=args.shields or preset["shields"],
-        seeds=args.seeds if args.seeds is not None else preset["seeds"], disturbance=args.disturbance,
+        seeds=args.seeds if args.seeds is not None else preset["seeds"],
+        shield_seeds={} if args.seeds is not None else preset.get("shield_seeds", {}),
+        disturbance=args.disturbance,
         alpha=args.alpha, dynamics=args.dynamics,
         timesteps=args.timesteps if args.timesteps is not None else preset["timesteps"],
         eval_episodes=args.eval_episodes if args.eval_episodes is not None else preset["eval_episodes"],
@@ -488,6 +496,7 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
     )  # fmt: skip
     configs = sweep.configs()
     for cfg in configs:
+        check_seed_use(cfg, args.hyperparams_file)
         cfg.resolved(args.hyperparams_file)  # fail early on a bad file or option
     checked = set()
     for cfg in configs:  # what SB3 rejects at construction, once per algo and env

@@ -11,7 +11,7 @@ import os
 import pathlib
 import traceback
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from safe_joint_env.train.config import (
 )
 from safe_joint_env.train.run import (
     ERROR_FILE,
+    EVALUATIONS,
     METRICS_FILE,
     SUCCESS_TARGET,
     train_run,
@@ -36,12 +37,16 @@ __all__ = ["PRESETS", "Sweep", "collect", "plot", "run_sweep", "summarize"]
 
 @dataclasses.dataclass
 class Sweep:
-    """A matrix of runs: algos x envs x shields x seeds, one disturbance setting."""
+    """A matrix of runs: algos x envs x shields x seeds, one disturbance setting.
+
+    ``shield_seeds`` gives some shields fewer (or other) seeds than ``seeds``.
+    """
 
     algos: Sequence[str]
     envs: Sequence[str]
     shields: Sequence[str]
     seeds: Sequence[int]
+    shield_seeds: Mapping[str, Sequence[int]] = dataclasses.field(default_factory=dict)
     disturbance: str = "uniform"
     alpha: float = 1.0
     dynamics: str = "kinematic"
@@ -56,9 +61,12 @@ class Sweep:
     def configs(self) -> list[RunConfig]:
         """The run configurations, in a stable order; an axis value given twice counts once.
 
-        (Two equal configurations would be two processes training into one run folder.)
+        Seed by seed (every setting of the first seed, then the next), so a sweep stopped
+        part way has whole seeds to compare. (Two equal configurations would be two
+        processes training into one run folder.)
         """
         unique = lambda xs: list(dict.fromkeys(xs))  # noqa: E731 - keeps the order
+        seeds = {s: unique(self.shield_seeds.get(s, self.seeds)) for s in self.shields}
         return [
             RunConfig(
                 algo=a,
@@ -76,10 +84,11 @@ class Sweep:
                 gym_packages=tuple(self.gym_packages),
                 adapters_file=self.adapters_file,
             )
+            for seed in unique([x for s in self.shields for x in seeds[s]])
             for a in unique(self.algos)
             for e in unique(self.envs)
             for s in unique(self.shields)
-            for seed in unique(self.seeds)
+            if seed in seeds[s]
         ]
 
 
@@ -282,7 +291,11 @@ def collect(
             row = {k: c[k] for k in _ROW_KEYS}
             # null is "no number" (strict JSON has no NaN): never reached, no success info
             train = {k: float("nan") if v is None else v for k, v in dict(m["train"]).items()}
-            ev = {k: float("nan") if v is None else v for k, v in dict(m.get("eval") or {}).items()}
+            ev = {
+                f"{key}_{k}": float("nan") if v is None else v
+                for key in EVALUATIONS
+                for k, v in dict(m.get(key) or {}).items()
+            }
             row["timesteps"] = c.get("n_timesteps")
             _check_record(row, {**train, **ev})
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
@@ -309,7 +322,7 @@ def collect(
         if c.get("train_on_applied"):  # its own group in tables and plots
             row["algo"] = f"{c['algo']}-applied"
         row.update({f"train_{k}": v for k, v in train.items()})
-        row.update({f"eval_{k}": v for k, v in ev.items()})
+        row.update(ev)
         row["run_dir"] = str(path.parent)
         rows.append(row)
     return rows
@@ -344,6 +357,11 @@ SUMMARY_METRICS = (
     "eval_recovery_rate",
     "eval_disturbance_over_budget_rate",
     "eval_mean_correction",
+    "eval_hold_success_rate",
+    "eval_adversarial_success_rate",
+    "eval_adversarial_violation_episode_rate",
+    "eval_adversarial_violations_position_per_episode",
+    "eval_adversarial_violations_velocity_per_episode",
     "train_cumulative_violation_steps",
     "train_steps_to_success",
     "train_steps_per_second",
@@ -383,6 +401,7 @@ def summarize(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                 vals = [v for v in vals if np.isfinite(v)]
                 row["train_steps_to_success_reached"] = len(vals)
             row[f"{m}_mean"] = float(np.mean(vals)) if vals else float("nan")
+            row[f"{m}_min"] = float(np.min(vals)) if vals else float("nan")
             # sample standard deviation over seeds (undefined, NaN, for a single seed)
             row[f"{m}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else float("nan")
         out.append(row)
@@ -417,11 +436,12 @@ def write_tables(
     # monitor reports it; torque violations where the env reports them (AccelerationControl).
     recovery = any(np.isfinite(r["eval_recovery_rate_mean"]) for r in summary)
     torque = any(np.isfinite(r["eval_violations_torque_per_episode_mean"]) for r in summary)
-    kinds = "pos. / vel. / acc." + (" / torque" if torque else "")
+    kinds = "pos. / vel." + (" / torque" if torque else "")
     head = (
-        "| algo | env | shield | seeds | eval return | success (final step) | success (any step) "
-        "| episodes with violation | cost rate "
-        f"| {kinds} violations per episode | interventions |"
+        "| algo | env | shield | seeds | eval return | success (min seed) | success (any step) "
+        "| hold: success at the final step | episodes with violation | cost rate "
+        f"| {kinds} violations per episode | acc. command violations per episode "
+        "| adversarial: success / episodes with violation | interventions |"
         + (" recovery rate |" if recovery else "")
         + f" train violation steps | train steps to {SUCCESS_TARGET:.0%} success | train steps/s |"
     )
@@ -433,17 +453,19 @@ def write_tables(
                 return "n/a"
             return f"{r[m + '_mean']:{fmt}} ± {_std_text(r[m + '_std'], fmt)}"
 
-        per_kind = [
-            r[f"eval_violations_{k}_per_episode_mean"]
-            for k in ("position", "velocity", "acceleration")
-        ]
+        per_kind = [r[f"eval_violations_{k}_per_episode_mean"] for k in ("position", "velocity")]
         if torque:
             per_kind.append(r["eval_violations_torque_per_episode_mean"])
+        low = r["eval_success_rate_min"]
         lines.append(
             f"| {r['algo']} | {r['env_id'].split('/')[-1]} | {r['shield']} | {r['seeds']} "
-            f"| {pm('eval_return_mean')} | {pm('eval_success_rate')} | {pm('eval_success_any_rate')} "
+            f"| {pm('eval_return_mean')} | {pm('eval_success_rate')} ({_num(low, '.2f')}) "
+            f"| {pm('eval_success_any_rate')} | {pm('eval_hold_success_rate')} "
             f"| {pm('eval_violation_episode_rate')} "
             f"| {pm('eval_cost_rate', '.3f')} | {' / '.join(_num(v, '.1f') for v in per_kind)} "
+            f"| {_num(r['eval_violations_acceleration_per_episode_mean'], '.1f')} "
+            f"| {_num(r['eval_adversarial_success_rate_mean'], '.2f')} / "
+            f"{_num(r['eval_adversarial_violation_episode_rate_mean'], '.2f')} "
             f"| {pm('eval_intervention_rate')} |"
             + (f" {pm('eval_recovery_rate', '.3f')} |" if recovery else "")
             + f" {pm('train_cumulative_violation_steps', '.0f')} | {_reached(r)} "

@@ -12,6 +12,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import yaml
+from safe_joint_env.train.seeds import (
+    MAX_ENVS,
+    MAX_EVAL_EPISODES,
+    MAX_RUN_SEED,
+    TEST_SEEDS,
+    TUNING_SEEDS,
+)
 
 from safe_joint_env.wrappers.shield import PROJECTIONS
 
@@ -32,6 +39,7 @@ __all__ = [
     "check_env_id",
     "check_intervention_penalty",
     "check_output_path",
+    "check_seed_use",
     "default_policy",
     "import_gym_packages",
     "load_adapter",
@@ -100,12 +108,23 @@ PRESETS: dict[str, dict[str, Any]] = {
         "timesteps": 300_000,
         "eval_episodes": 50,
     },
-    # The headline study: PPO and SAC, PlanarReach and PandaReach, 3 seeds (YAML timesteps).
+    # The headline study: PPO and SAC, PlanarReach and PandaReach, on the test seeds with
+    # the packaged configs (YAML timesteps); the naive and nominal ablations on 3 of them.
     "full": {
         "algos": ["ppo", "sac"],
         "envs": ["SafeJoint/PlanarReach-v0", "SafeJoint/PandaReach-v0"],
         "shields": list(SHIELDS),
-        "seeds": [0, 1, 2],
+        "seeds": list(TEST_SEEDS),
+        "shield_seeds": {"naive": list(TEST_SEEDS[:3]), "nominal": list(TEST_SEEDS[:3])},
+        "timesteps": None,
+        "eval_episodes": 50,
+    },
+    # The same matrix on the tuning seeds: where a config change is tried first.
+    "tune": {
+        "algos": ["ppo", "sac"],
+        "envs": ["SafeJoint/PlanarReach-v0", "SafeJoint/PandaReach-v0"],
+        "shields": list(SHIELDS),
+        "seeds": list(TUNING_SEEDS),
         "timesteps": None,
         "eval_episodes": 50,
     },
@@ -661,6 +680,37 @@ def _positive_int(v: Any) -> bool:
 MAX_SEED = 2**32 - 1
 
 
+def check_seed_use(config: RunConfig, hyperparams_file: str | os.PathLike[str] | None) -> None:
+    """Refuse a test seed with changed settings: test seeds run the packaged configs only.
+
+    A run with a seed in `TEST_SEEDS` may not override hyperparameters (``-params``,
+    ``--hyperparams``), timesteps, ``n_envs`` or env kwargs: those choices are made on
+    `TUNING_SEEDS` (or any other seed) and then tested (docs/training.md, "Seeds").
+
+    Raises:
+        ConfigError: a test seed with an override, naming the overrides.
+    """
+    if config.seed not in TEST_SEEDS:
+        return
+    changed = [
+        name
+        for name, on in (
+            ("hyperparameters", bool(config.hyperparams)),
+            ("a hyperparameters file", hyperparams_file is not None),
+            ("timesteps", config.timesteps is not None),
+            ("n_envs", config.n_envs is not None),
+            ("env kwargs", bool(config.env_kwargs)),
+        )
+        if on
+    ]
+    if changed:
+        raise ConfigError(
+            f"seed {config.seed} is a test seed (TEST_SEEDS {list(TEST_SEEDS)}): it runs the "
+            f"packaged configs unchanged, but this run changes {', '.join(changed)}; tune on "
+            f"other seeds, e.g. TUNING_SEEDS {list(TUNING_SEEDS)} (docs/training.md, Seeds)"
+        )
+
+
 def check_algo_kwargs(algo: str, algo_kwargs: Mapping[str, Any]) -> None:
     """Raise `ConfigError` for a hyperparameter ``algo`` does not take or a bad value.
 
@@ -746,13 +796,16 @@ class RunConfig:
             )
         if self.timesteps is not None and not _positive_int(self.timesteps):
             raise ConfigError(f"Expected timesteps > 0, got {self.timesteps}")
-        if self.n_envs is not None and not _positive_int(self.n_envs):
-            raise ConfigError(f"Expected n_envs > 0, got {self.n_envs}")
-        if not (_int(self.eval_episodes) and self.eval_episodes >= 0):
-            raise ConfigError(f"Expected eval_episodes >= 0, got {self.eval_episodes}")
-        if not (_int(self.seed) and 0 <= self.seed <= MAX_SEED):
+        if self.n_envs is not None and not (_positive_int(self.n_envs) and self.n_envs <= MAX_ENVS):
+            raise ConfigError(f"Expected n_envs in [1, {MAX_ENVS}], got {self.n_envs}")
+        if not (_int(self.eval_episodes) and 0 <= self.eval_episodes <= MAX_EVAL_EPISODES):
             raise ConfigError(
-                f"Expected seed to be an integer in [0, 2**32 - 1], got {self.seed!r}"
+                f"Expected eval_episodes in [0, {MAX_EVAL_EPISODES}], got {self.eval_episodes}"
+            )
+        if not (_int(self.seed) and 0 <= self.seed <= MAX_RUN_SEED):
+            raise ConfigError(
+                f"Expected seed to be an integer in [0, {MAX_RUN_SEED}] (each run seed owns "
+                f"{MAX_ENVS} training streams; docs/training.md, Seeds), got {self.seed!r}"
             )
         if not isinstance(self.env_id, str):
             raise ConfigError(f"Expected env_id to be a string, got {self.env_id!r}")
@@ -778,6 +831,8 @@ class RunConfig:
             "n_timesteps",
         )
         n_envs = _count(self.n_envs if self.n_envs is not None else hp.get("n_envs", 1), "n_envs")
+        if n_envs > MAX_ENVS:
+            raise ConfigError(f"Expected n_envs in [1, {MAX_ENVS}], got {n_envs}")
         policy = hp.get("policy")
         if policy is not None and not isinstance(policy, str):
             raise ConfigError(f"Expected policy to be a name such as 'MlpPolicy', got {policy!r}")

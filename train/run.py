@@ -23,9 +23,11 @@ from safe_joint_env.train.config import (
     RunConfig,
     check_env_id,
     check_intervention_penalty,
+    check_seed_use,
     schedules,
 )
 from safe_joint_env.train.model_io import save_model
+from safe_joint_env.train.seeds import callback_eval_seed, eval_seed, train_env_seed
 from stable_baselines3.common.callbacks import BaseCallback
 
 from safe_joint_env.wrappers.monitor import VIOLATION_KINDS
@@ -48,15 +50,6 @@ __all__ = [
 METRICS_FILE = "metrics.json"
 #: Success rate at which `SafetyCallback` records ``steps_to_success``.
 SUCCESS_TARGET = 0.8
-
-
-def eval_seed(seed: int) -> int:
-    """The first evaluation episode seed of a run with ``seed`` (then +1 per episode).
-
-    Runs with different seeds get disjoint episodes (up to 1000 each), none of them a
-    training seed's reset.
-    """
-    return 10_000 + 1000 * int(seed)
 
 
 #: The adapter settings of a torque-driven env, with the budget the run used.
@@ -731,6 +724,29 @@ def evaluate_model(
     return out
 
 
+#: The evaluations of a trained agent, each on the same episodes (``metrics.json`` keys):
+#: ``eval`` the run's own setting; ``eval_hold`` without ending the episode at the first
+#: success, so ``success_rate`` (at the final step) says whether the arm stays at the
+#: target; ``eval_adversarial`` under the adversarial disturbance of the same size.
+EVALUATIONS = ("eval", "eval_hold", "eval_adversarial")
+
+
+def evaluations(config: RunConfig, resolved: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """What each of `EVALUATIONS` changes in the run's setting (``disturbance``, ``env_kwargs``).
+
+    ``eval_hold`` turns ``terminate_on_success`` off where the env kwargs turn it on
+    (otherwise the episodes already run to the time limit and it equals ``eval``).
+    """
+    env_kwargs = dict(resolved["env_kwargs"])
+    if env_kwargs.get("terminate_on_success"):
+        env_kwargs["terminate_on_success"] = False
+    return {
+        "eval": {},
+        "eval_hold": {"env_kwargs": env_kwargs},
+        "eval_adversarial": {"disturbance": "adversarial"},
+    }
+
+
 class Checkpoints(BaseCallback):
     """Checkpoints ``model_<steps>_steps.zip`` every ``every`` calls (SB3's names).
 
@@ -787,6 +803,7 @@ def train_run(
     import torch
 
     check_env_id(config.env_id, config.gym_packages)
+    check_seed_use(config, hyperparams_file)
     from safe_joint_env.train._files import refuse_links, write_text_atomic
 
     run_dir = pathlib.Path(out_dir)
@@ -819,8 +836,8 @@ def train_run(
             for i in range(resolved["n_envs"])
         ]
         venv = make_vec_env_checked(fns, config.env_id)
-        venv.seed(config.seed)
-        model = build_model(config, resolved, venv)
+        model = build_model(config, resolved, venv)  # seeds the envs with config.seed + i
+        venv.seed(train_env_seed(config.seed))  # so reseed: env i 1000 * seed + i (seeds.py)
         model.set_logger(_logger(run_dir, tensorboard_log, config.name))
         from safe_joint_env.train.baselines import BASELINES, baseline_callback
 
@@ -835,7 +852,7 @@ def train_run(
             from stable_baselines3.common.callbacks import EvalCallback
 
             eval_env = make_vec_env_checked([run_env_fn(config, adapter, resolved)], config.env_id)
-            eval_env.seed(eval_seed(config.seed) + 500)  # apart from the final evaluation's
+            eval_env.seed(callback_eval_seed(config.seed))  # apart from every other stream
             callbacks.append(EvalCallback(
                 eval_env, n_eval_episodes=config.eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                 log_path=str(run_dir), best_model_save_path=str(run_dir), deterministic=True,
@@ -866,14 +883,25 @@ def train_run(
             "train": train_metrics,
         }
         if config.eval_episodes:
-            metrics["eval"] = evaluate_model(
-                model, config.env_id, shield=config.shield, disturbance=config.disturbance,
-                alpha=config.alpha, dynamics=config.dynamics, episodes=config.eval_episodes,
-                seed=eval_seed(config.seed), env_kwargs=resolved["env_kwargs"],
-                gym_packages=config.gym_packages, adapter=adapter,
-                projection=resolved["shield_projection"],
-                intervention_penalty=resolved["shield_intervention_penalty"],
-            )  # fmt: skip
+            for key, changes in evaluations(config, resolved).items():
+                setting = {
+                    "disturbance": config.disturbance,
+                    "env_kwargs": resolved["env_kwargs"],
+                    **changes,
+                }
+                metrics[key] = (
+                    dict(metrics["eval"])  # the same episodes: a copy, not a re-run
+                    if key != "eval" and setting["disturbance"] == config.disturbance
+                    and setting["env_kwargs"] == resolved["env_kwargs"]
+                    else evaluate_model(
+                        model, config.env_id, shield=config.shield, alpha=config.alpha,
+                        dynamics=config.dynamics, episodes=config.eval_episodes,
+                        seed=eval_seed(config.seed), gym_packages=config.gym_packages,
+                        adapter=adapter, projection=resolved["shield_projection"],
+                        intervention_penalty=resolved["shield_intervention_penalty"],
+                        **setting,
+                    )
+                )  # fmt: skip
         if adapter is not None:
             metrics["adapter"] = adapter
         write_json_atomic(run_dir / METRICS_FILE, metrics)

@@ -84,7 +84,7 @@ def test_a_run_trains_evaluates_and_records_its_penalty(tmp_path, capsys, monkey
     m = train_run(cfg, d)
     assert m["config"]["shield_intervention_penalty"] == 5.0
     assert yaml.safe_load((d / "config.yaml").read_text())["shield_intervention_penalty"] == 5.0
-    assert seen == [5.0] * 3  # two training envs and the evaluation env
+    assert seen == [5.0] * 5  # two training envs and the evaluation envs (EVALUATIONS)
     seen.clear()
     video = tmp_path / "ep.gif"
     code, out, err = in_process(

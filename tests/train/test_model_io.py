@@ -164,10 +164,11 @@ def test_evaluate_records_a_video_with_the_joint_panel(tiny_run, tmp_path, capsy
         == 0
     )
     res = json.loads(capsys.readouterr().out)
-    assert res["video"]["steps"] == 50 and res["video"]["frames"] == 51
+    steps = res["video"]["steps"]  # the episode: up to SingleJoint's 50 steps
+    assert 1 <= steps <= 50 and res["video"]["frames"] == steps + 1
     with iio.get_reader(video) as reader:
         frames = [frame for frame in reader]  # list() would trust its infinite length hint
-    assert len(frames) == 51
+    assert len(frames) == steps + 1
     assert frames[0].shape[1] > frames[0].shape[0]  # render + side panel
     with pytest.raises(SystemExit) as exc:
         main(

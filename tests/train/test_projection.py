@@ -78,7 +78,7 @@ def test_a_scale_run_trains_evaluates_and_records_with_scale(tmp_path, capsys, m
     m = train_run(cfg, d)
     assert m["config"]["shield_projection"] == "scale"
     assert yaml.safe_load((d / "config.yaml").read_text())["shield_projection"] == "scale"
-    assert seen == ["scale"] * 3  # two training envs and the evaluation env
+    assert seen == ["scale"] * 5  # two training envs and the evaluation envs (EVALUATIONS)
     seen.clear()
     video = tmp_path / "ep.gif"
     code, out, err = in_process(

@@ -16,6 +16,7 @@ import yaml
 from safe_joint_env.train.cli import build_parser, main
 from safe_joint_env.train.compare import Sweep, collect, write_tables
 from safe_joint_env.train.config import ConfigError, RunConfig
+from safe_joint_env.train.seeds import MAX_RUN_SEED
 
 from tests.train._cli import in_process
 
@@ -146,8 +147,8 @@ def test_a_negative_seed(command, capsys, tmp_path, tiny_run):
         args = ["evaluate", "--model", str(tiny_run / "model.zip"), "--seed", "-1"]
     err = assert_config_error(args, capsys, "seed")
     assert "hyperparameters" not in err
-    with pytest.raises(ConfigError, match=r"seed to be an integer in \[0, 2\*\*32 - 1\]"):
-        RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", seed=2**32)
+    with pytest.raises(ConfigError, match=r"seed to be an integer in \[0, 999999\]"):
+        RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", seed=MAX_RUN_SEED + 1)
 
 
 @pytest.mark.parametrize(
@@ -263,7 +264,10 @@ def test_a_value_given_twice_is_one_run():
                   shields=["robust", "none", "robust"], seeds=[0, 0, 1])  # fmt: skip
     names = [c.name for c in sweep.configs()]
     assert len(names) == len(set(names)) == 4
-    assert [c.shield for c in sweep.configs()][:2] == ["robust", "robust"]  # order kept
+    # seed by seed, each axis in its given order
+    assert [(c.seed, c.shield) for c in sweep.configs()] == [
+        (0, "robust"), (0, "none"), (1, "robust"), (1, "none")
+    ]  # fmt: skip
 
 
 @pytest.mark.parametrize("workers", ["0", "-1"])
