@@ -56,17 +56,24 @@ def discounted_returns(rewards: np.ndarray, gamma: float, tail: float) -> np.nda
 
 
 def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
-    from safe_joint_env.train.config import DEFAULT_SHIELD_PROJECTION
+    from safe_joint_env.train.config import (
+        DEFAULT_INTERVENTION_PENALTY,
+        DEFAULT_SHIELD_PROJECTION,
+        shield_settings,
+    )
     from safe_joint_env.train.model_io import load_model
-    from safe_joint_env.train.run import eval_seed, make_env_fn
+    from safe_joint_env.train.run import EnvSetting, eval_seed, make_env_fn
 
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     if cfg["algo"] != "sac":
         raise SystemExit(f"{run}: not a SAC run (algo {cfg['algo']!r})")
-    env = make_env_fn(cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"],
-                      cfg["dynamics"], env_kwargs=cfg.get("env_kwargs"),
-                      projection=cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
-                      intervention_penalty=cfg.get("shield_intervention_penalty", 0.0))()  # fmt: skip
+    settings = shield_settings(
+        cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
+        cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
+    )
+    env = make_env_fn(EnvSetting(cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"],
+                                 cfg["dynamics"], env_kwargs=cfg.get("env_kwargs") or {},
+                                 settings=settings))()  # fmt: skip
     model = load_model(run / "model.zip", "sac", env, env_id=cfg["env_id"],
                        policy=cfg["policy"], train_on_applied=cfg["train_on_applied"],
                        policy_kwargs=cfg["algo_kwargs"].get("policy_kwargs"))  # fmt: skip

@@ -121,11 +121,8 @@ def training_venv(shield: str):  # type: ignore[no-untyped-def]
     from safe_joint_env.train.run import make_env_fn
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    opts = _training_shield_options()
-    return DummyVecEnv(
-        [make_env_fn(TRAIN_ENV, shield, "uniform", 1.0, "kinematic", **opts)
-         for _ in range(4)]
-    )  # fmt: skip
+    setting = _training_setting(shield)
+    return DummyVecEnv([make_env_fn(setting) for _ in range(4)])
 
 
 def train_steps_per_second(shield: str, steps: int, seed: int) -> tuple[float, float, float]:
@@ -197,8 +194,7 @@ def layers(reps: int, episode: int = 100) -> tuple[list[str], dict[str, np.ndarr
 
     from safe_joint_env.wrappers._common import stack
 
-    opts = _training_shield_options()
-    env = make_env_fn(TRAIN_ENV, "robust", "uniform", 1.0, "kinematic", **opts)()
+    env = make_env_fn(_training_setting("robust"))()
     levels = stack(env)[::-1]  # base env first
     names = [type(level).__name__ for level in levels]
     acts = np.random.default_rng(0).uniform(-1, 1, (episode, 3)).astype(np.float32)
@@ -217,15 +213,13 @@ def layers(reps: int, episode: int = 100) -> tuple[list[str], dict[str, np.ndarr
     return names, {k: v / episode for k, v in times.items()}
 
 
-def _training_shield_options() -> dict[str, object]:
-    """The training env's shield options in ``configs/ppo.yml`` (projection, intervention penalty)."""
+def _training_setting(shield: str):  # type: ignore[no-untyped-def]
+    """The training env of ``configs/ppo.yml`` (its projection and intervention penalty)."""
     from safe_joint_env.train.config import RunConfig
+    from safe_joint_env.train.run import EnvSetting
 
-    r = RunConfig(algo="ppo", env_id=TRAIN_ENV).resolved()
-    return {
-        "projection": r["shield_projection"],
-        "intervention_penalty": r["shield_intervention_penalty"],
-    }
+    r = RunConfig(algo="ppo", env_id=TRAIN_ENV, shield=shield).resolved()
+    return EnvSetting.of_run(r, None).replace(env_kwargs={})
 
 
 _FIRST_STEP = """

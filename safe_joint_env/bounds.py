@@ -31,6 +31,9 @@ __all__ = [
     "BoundsDetail",
     "Constraint",
     "Method",
+    "Projector",
+    "ShieldResult",
+    "ShieldStep",
     "acc_bounds",
     "acc_bounds_detail",
     "is_viable",
@@ -581,6 +584,17 @@ class AccelerationBounds:
         _kernel.viable_loop(q2, dq2, self._kparams, out)
         return out.reshape(shape)
 
+    def projector(
+        self,
+        center: ArrayLike = 0.0,
+        half: ArrayLike | None = None,
+        *,
+        scale: bool = False,
+        brake: bool = False,
+    ) -> Projector:
+        """The shield's per-step computation for an affine action map (see `Projector`)."""
+        return Projector(self, center, half, scale=scale, brake=brake)
+
     def __repr__(self) -> str:
         return (
             f"AccelerationBounds(n={self._limits.n}, dt={self._dt}, "
@@ -593,6 +607,239 @@ class AccelerationBounds:
             _rebuild,
             (self._limits, self._dt, self._w_max, self._method, self._bound, self._recovery),
         )
+
+
+class ShieldStep(NamedTuple):
+    """One state's shield result (`Projector.step`).
+
+    ``action`` is the applied action in the agent's units, shape (n,), a new array.
+    ``correction`` is ``||applied / ddq_max - u||`` with ``u`` the proposal over
+    ``ddq_max`` clipped to [-1, 1]; ``intervened``: the command changed (or was not
+    finite); ``viable``: every joint in the robust kernel; ``recovery``: some joint was
+    outside it, so its recovery box was used (never for ``method="naive"``);
+    ``invalid``: the action had a non-finite entry (braked with ``brake=True``, else
+    the rest of the result is meaningless and the caller raises).
+    """
+
+    action: NDArray[np.float64]
+    correction: float
+    intervened: bool
+    viable: bool
+    recovery: bool
+    invalid: bool
+
+
+class ShieldResult(NamedTuple):
+    """The shield's result for m states (`Projector.__call__`).
+
+    Arrays (m, n): ``action`` (agent units), ``applied``, ``proposed`` (NaN for a
+    non-finite action), ``lower``, ``upper`` (rad/s^2), ``active_lower``,
+    ``active_upper`` (int8 `Constraint` codes). Arrays (m,): ``correction``,
+    ``intervened``, ``viable``, ``recovery``, ``invalid`` (as in `ShieldStep`).
+    ``unbraked``: rows with a non-finite action that were not braked (the caller
+    raises when nonzero).
+    """
+
+    action: NDArray[np.float64]
+    applied: NDArray[np.float64]
+    proposed: NDArray[np.float64]
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    active_lower: NDArray[np.int8]
+    active_upper: NDArray[np.int8]
+    correction: NDArray[np.float64]
+    intervened: NDArray[np.bool_]
+    viable: NDArray[np.bool_]
+    recovery: NDArray[np.bool_]
+    invalid: NDArray[np.bool_]
+    unbraked: int
+
+
+class Projector:
+    """The shield's computation: box, action map, projection and inverse map in one call.
+
+    An action ``a`` (agent units) commands ``acc = (a - center) * ddq_max / half``
+    (``half`` defaults to ``ddq_max``, ``center`` to 0: actions in rad/s^2). With
+    ``scale=False`` the command is clipped into the box [lower, upper] of
+    `AccelerationBounds`; with ``scale=True`` the action box ``[-1, 1]`` (after the
+    map, ``u = clip(acc / ddq_max, -1, 1)``) is mapped affinely onto [lower, upper],
+    ``lower + (u + 1) / 2 (upper - lower)`` (the identity where the box is the whole
+    range). A non-finite action gets the box's strongest deceleration with
+    ``brake=True`` (``lower`` when moving up, ``upper`` when moving down).
+
+    `step` is one state (n,), the per-env shield's hot path (its buffers are reused
+    and `last` reads them); calling the projector takes m states (m, n) at once. Both
+    raise the `StateError` of `AccelerationBounds` for a non-finite state.
+
+    Example:
+        >>> lim = JointLimits(q_min=-2.0, q_max=2.0, dq_max=5.0, ddq_max=10.0)
+        >>> p = AccelerationBounds(lim, dt=0.1).projector(half=1.0)  # actions in [-1, 1]
+        >>> r = p.step(np.array([1.99]), np.array([2.0]), np.array([1.0]))
+        >>> bool(r.intervened), bool(r.action[0] < 0)  # full speed at q_max: brake
+        (True, True)
+    """
+
+    __slots__ = ("_bounds", "_brake", "_center", "_flag", "_half", "_scale", "_views", "_work")
+
+    def __init__(
+        self,
+        bounds: AccelerationBounds,
+        center: ArrayLike = 0.0,
+        half: ArrayLike | None = None,
+        *,
+        scale: bool = False,
+        brake: bool = False,
+    ) -> None:
+        if not isinstance(bounds, AccelerationBounds):
+            raise TypeError(
+                f"Expected bounds to be an AccelerationBounds, got {type(bounds).__name__}"
+            )
+        n = bounds.limits.n
+        ddq = bounds.limits.ddq_max
+        c = np.broadcast_to(_as_float_array(center, "center"), (n,)).copy()
+        h = (
+            ddq.copy()
+            if half is None
+            else np.broadcast_to(_as_float_array(half, "half"), (n,)).copy()
+        )
+        for name, v, ok in (("center", c, np.isfinite(c)), ("half", h, np.isfinite(h) & (h > 0))):
+            if not ok.all():
+                j = int(np.flatnonzero(~ok)[0])
+                want = "finite" if name == "center" else "finite and > 0"
+                raise SafeJointError(
+                    f"Expected {name} to be {want}, got {float(v[j])!r} for {bounds.limits.label(j)}"
+                )
+        c.setflags(write=False)
+        h.setflags(write=False)
+        self._bounds, self._center, self._half = bounds, c, h
+        self._scale, self._brake = bool(scale), bool(brake)
+        self._flag = _kernel.method_flag(bounds.method)
+        self._work = _shield_work(bounds, c, h, self._scale, self._brake)
+        self._views = _work_views(self._work, n)
+
+    @property
+    def bounds(self) -> AccelerationBounds:
+        """The bounds the box comes from."""
+        return self._bounds
+
+    @property
+    def center(self) -> NDArray[np.float64]:
+        """The action that commands zero acceleration, (n,) read-only."""
+        return self._center
+
+    @property
+    def half(self) -> NDArray[np.float64]:
+        """The action offset that commands ``ddq_max``, (n,) read-only."""
+        return self._half
+
+    def step(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], action: NDArray[np.float64]
+    ) -> ShieldStep:
+        """The shield for one state: ``q``, ``dq``, ``action`` C-contiguous (n,).
+
+        float64 arrays (``action`` may be float32: read exactly as float64). Not validated beyond finiteness (the wrappers check shapes once); `last` gives
+        the box, proposal and applied acceleration of this call.
+        """
+        r = _kernel.shield_step(q, dq, action, self._work, self._flag)
+        if r[0] and (r[0] > 1 or not r[5] or self._brake):  # a non-finite state
+            self._bounds(q, dq)  # raises the StateError naming the joint and value
+        return ShieldStep(self._views[_kernel.OUT_ACTION].copy(), *r[1:])
+
+    def last(self, field: str) -> NDArray[np.float64]:
+        """A copy of ``field`` (a `ShieldResult` array name) of the last `step`, (n,)."""
+        row = _STEP_ROWS.get(field)
+        if row is None:
+            raise ValueError(f"Expected field to be one of {tuple(_STEP_ROWS)}, got {field!r}")
+        v = self._views[row].copy()
+        return v.astype(np.int8) if field.startswith("active") else v
+
+    def applied_view(self) -> NDArray[np.float64]:
+        """The last `step`'s applied acceleration, (n,): a read-only view.
+
+        The next call overwrites it: for comparing at once, not for keeping.
+        """
+        v = self._views[_kernel.OUT_APPLIED].view()
+        v.setflags(write=False)
+        return v
+
+    def __call__(self, q: ArrayLike, dq: ArrayLike, actions: NDArray[np.float64]) -> ShieldResult:
+        """The shield for m states: ``actions`` (m, n) float64, ``q``/``dq`` reshaping to it."""
+        m, n = actions.shape
+        q2 = np.asarray(q, dtype=np.float64).reshape(m, n)
+        dq2 = np.asarray(dq, dtype=np.float64).reshape(m, n)
+        out = np.empty((_kernel.OUT_ROWS, m, n))
+        flags = np.empty((_kernel.FLAG_ROWS, m))
+        b = self._bounds
+        bad_states, unbraked = _kernel.shield_loop(
+            q2, dq2, actions, b._kparams, b.dt, self._flag, self._center, self._half,
+            self._scale, self._brake, out, flags,
+        )  # fmt: skip
+        if bad_states:
+            b(q2, dq2)  # raises the StateError naming the joint and value
+        viable = flags[_kernel.FLAG_VIABLE].astype(bool)
+        return ShieldResult(
+            action=out[_kernel.OUT_ACTION],
+            applied=out[_kernel.OUT_APPLIED],
+            proposed=out[_kernel.OUT_PROPOSED],
+            lower=out[_kernel.OUT_LOWER],
+            upper=out[_kernel.OUT_UPPER],
+            active_lower=out[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
+            active_upper=out[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
+            correction=flags[_kernel.FLAG_CORRECTION],
+            intervened=flags[_kernel.FLAG_INTERVENED].astype(bool),
+            viable=viable,
+            recovery=~viable & (self._flag is None),
+            invalid=flags[_kernel.FLAG_INVALID].astype(bool),
+            unbraked=int(unbraked),
+        )
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (
+            _rebuild_projector,
+            (self._bounds, self._center, self._half, self._scale, self._brake),
+        )
+
+    def __repr__(self) -> str:
+        return f"Projector({self._bounds!r}, scale={self._scale}, brake={self._brake})"
+
+
+#: `Projector.last` fields and their ``_kernel.OUT_*`` rows.
+_STEP_ROWS = {
+    "applied": _kernel.OUT_APPLIED,
+    "proposed": _kernel.OUT_PROPOSED,
+    "lower": _kernel.OUT_LOWER,
+    "upper": _kernel.OUT_UPPER,
+    "active_lower": _kernel.OUT_ACTIVE_LOWER,
+    "active_upper": _kernel.OUT_ACTIVE_UPPER,
+}
+
+
+def _shield_work(
+    bounds: AccelerationBounds, center: NDArray, half: NDArray, scale: bool, brake: bool
+) -> NDArray[np.float64]:
+    """The flat buffer of ``_kernel.shield_step`` (layout: ``_kernel.WORK_CFG``)."""
+    n = bounds.limits.n
+    cfg = _kernel.WORK_CFG * n
+    work = np.zeros(cfg + _kernel.WORK_SCALARS + _kernel.OUT_ROWS * n)
+    work[: _kernel.PARAM_ROWS * n] = bounds._kparams.reshape(-1)
+    work[_kernel.PARAM_ROWS * n : (_kernel.PARAM_ROWS + 1) * n] = center
+    work[(_kernel.PARAM_ROWS + 1) * n : cfg] = half
+    work[cfg + _kernel.WORK_DT] = bounds.dt
+    work[cfg + _kernel.WORK_SCALE] = scale
+    work[cfg + _kernel.WORK_BRAKE] = brake
+    return work
+
+
+def _work_views(work: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The ``out`` rows of a `_shield_work` buffer as an (OUT_ROWS, n) view."""
+    o = _kernel.WORK_CFG * n + _kernel.WORK_SCALARS
+    return work[o : o + _kernel.OUT_ROWS * n].reshape(_kernel.OUT_ROWS, n)
+
+
+def _rebuild_projector(
+    bounds: AccelerationBounds, center: NDArray, half: NDArray, scale: bool, brake: bool
+) -> Projector:
+    return Projector(bounds, center, half, scale=scale, brake=brake)
 
 
 def _rebuild(

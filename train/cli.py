@@ -29,11 +29,11 @@ from safe_joint_env.train.config import (
     ConfigError,
     RunConfig,
     check_env_id,
-    check_intervention_penalty,
     check_output_path,
     check_seed_use,
     default_policy,
     parse_overrides,
+    shield_settings,
 )
 
 
@@ -396,21 +396,21 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     algo_kwargs = run_cfg.get("algo_kwargs") or {}
     adapter = _evaluation_adapter(model_path, env_id, same_env and args.adapters_file is None,
                                   args.adapters_file, env_kwargs, packages)  # fmt: skip
-    # --projection, else the run's (the YAML's shield_projection; clip before it existed)
-    projection = args.projection or run_cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION)
-    if projection not in SHIELD_PROJECTIONS:
-        raise ConfigError(
-            f"Expected shield_projection in {model_path.parent / 'config.yaml'} to be one of "
-            f"{list(SHIELD_PROJECTIONS)}, got {projection!r}"
-        )
-    # the run's penalty term (it changes the reward only; the reported return is the task's)
-    penalty = check_intervention_penalty(
-        run_cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY)
-    )
-    env_opts = {"env_kwargs": env_kwargs, "gym_packages": packages, "adapter": adapter,
-                "projection": projection, "intervention_penalty": penalty}  # fmt: skip
+    # --projection, else the run's (the YAML's shield_projection; clip before it existed),
+    # and the run's penalty term (it changes the reward only; the return is the task's)
     try:
-        env = make_env_fn(env_id, **setting, **env_opts)()
+        settings = shield_settings(
+            args.projection or run_cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
+            run_cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"{model_path.parent / 'config.yaml'}: {exc}") from exc
+    from safe_joint_env.train.run import EnvSetting
+
+    env_setting = EnvSetting(env_id, env_kwargs=env_kwargs, gym_packages=packages,
+                             adapter=adapter, settings=settings, **setting)  # fmt: skip
+    try:
+        env = make_env_fn(env_setting)()
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"Cannot make {env_id!r} with this setting: {exc}") from exc
     try:
@@ -421,15 +421,15 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         )  # fmt: skip
     finally:
         env.close()
-    metrics = evaluate_model(model, env_id, episodes=args.episodes, seed=args.seed,
-                             deterministic=not args.stochastic, **setting, **env_opts)  # fmt: skip
+    metrics = evaluate_model(model, env_setting, episodes=args.episodes, seed=args.seed,
+                             deterministic=not args.stochastic)  # fmt: skip
     result = {
         "model": str(model_path),
         "env_id": env_id,
         **setting,
         "env_kwargs": env_kwargs,
-        "shield_projection": projection,
-        "shield_intervention_penalty": penalty,
+        "shield_projection": settings.projection,
+        "shield_intervention_penalty": settings.intervention_penalty,
         "seed": args.seed,
         "command": command,
         "eval": metrics,
@@ -437,8 +437,8 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     if args.video is not None:
         from safe_joint_env.train.video import record_video
 
-        video = record_video(args.video, model, env_id, seed=args.seed,
-                             deterministic=not args.stochastic, **setting, **env_opts)  # fmt: skip
+        video = record_video(args.video, model, env_setting, seed=args.seed,
+                             deterministic=not args.stochastic)  # fmt: skip
         result["video"] = {k: video[k] for k in ("path", "frames", "steps", "violation_steps")}
     if out is not None:
         write_json_atomic(out, result)

@@ -21,6 +21,7 @@ from safe_joint_env.train.config import (
     DEFAULT_SHIELD_PROJECTION,
     PRESETS,
     SHIELDS,
+    ResolvedRun,
     RunConfig,
 )
 from safe_joint_env.train.run import (
@@ -96,7 +97,9 @@ def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, default=str)
 
 
-def is_finished(run_dir: pathlib.Path, resolved: dict[str, Any] | None = None) -> bool:
+def is_finished(
+    run_dir: pathlib.Path, resolved: ResolvedRun | dict[str, Any] | None = None
+) -> bool:
     """A run is finished when its ``metrics.json`` says ``status: ok``.
 
     With ``resolved`` (the run's resolved configuration), also when it was made with
@@ -110,6 +113,8 @@ def is_finished(run_dir: pathlib.Path, resolved: dict[str, Any] | None = None) -
         return False
     if resolved is None:
         return True
+    if isinstance(resolved, ResolvedRun):
+        resolved = resolved.to_dict()
     stored = dict(m.get("config") or {})
     # An option added to RunConfig after the run was made counts as its default value.
     defaults = {

@@ -8,7 +8,7 @@ import math
 import os
 import pathlib
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import yaml
@@ -20,7 +20,7 @@ from safe_joint_env.train.seeds import (
     TUNING_SEEDS,
 )
 
-from safe_joint_env.wrappers.shield import PROJECTIONS
+from safe_joint_env.wrappers.settings import PROJECTIONS, ShieldConfig
 
 __all__ = [
     "ALGOS",
@@ -33,7 +33,9 @@ __all__ = [
     "SHIELDS",
     "SHIELD_HELP",
     "SHIELD_PROJECTIONS",
+    "SHIELD_REGISTRY",
     "ConfigError",
+    "ResolvedRun",
     "RunConfig",
     "check_algo_kwargs",
     "check_env_id",
@@ -47,6 +49,7 @@ __all__ = [
     "load_yaml_text",
     "parse_overrides",
     "read_yaml",
+    "shield_settings",
 ]
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parent / "configs"
@@ -66,19 +69,53 @@ def algo_class(algo: str) -> Any:
     return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
-#: The shield settings a run can use, with their ``--help`` text: THE one place to add a
-#: name (``SHIELDS``, the CLI choices and the help text all come from it; the env factory
-#: in ``run.make_env_fn`` builds each one, and ``safe_joint_env.plotting.SHIELD_COLORS``
-#: gives each its colour).
-SHIELD_HELP: dict[str, str] = {
-    "none": "no shield",
-    "naive": "clip to the naive bounds, Eq. (2)",
-    "nominal": "viability shield with w_max = 0",
-    "robust": "viability shield with w_max = the disturbance bound",
-    "endstops": "no shield; the env's hard joint stops and drive speed saturation (hits count)",
-    "penalty": "no shield; the violation cost subtracted from the reward with a fixed weight",
-    "lagrangian": "no shield; the penalty weight adapted by dual ascent (PPO-Lagrangian)",
+@dataclasses.dataclass(frozen=True)
+class ShieldSetting:
+    """A ``--shield`` choice: its ``--help`` text and how its env gets its shield.
+
+    ``build(settings, w_model, w)`` returns the `ShieldConfig` of the run's
+    `JointLimitShield` from the run's ``settings`` (`ResolvedRun.shield_settings`), the
+    adapter's model-error budget ``w_model`` and the injected disturbance's bound ``w``
+    (rad/s^2, (n,)); None: no shield (the baselines of `safe_joint_env.train.baselines`
+    change the env or the reward instead).
+    """
+
+    help: str
+    build: Callable[[ShieldConfig, Any, Any], ShieldConfig | None]
+
+
+def _no_shield(settings: ShieldConfig, w_model: Any, w: Any) -> None:
+    return None
+
+
+#: The shield settings a run can use: THE one place to add a name (``SHIELDS``, the CLI
+#: choices, the help text and the env factory ``run.make_env_fn`` all come from it;
+#: ``safe_joint_env.plotting.SHIELD_COLORS`` gives each its colour).
+SHIELD_REGISTRY: dict[str, ShieldSetting] = {
+    "none": ShieldSetting("no shield", _no_shield),
+    "naive": ShieldSetting(
+        "clip to the naive bounds, Eq. (2)", lambda s, w_model, w: s.replace(method="naive")
+    ),
+    "nominal": ShieldSetting(
+        "viability shield with w_max = 0", lambda s, w_model, w: s.replace(w_max=0.0)
+    ),
+    "robust": ShieldSetting(
+        "viability shield with w_max = the disturbance bound",
+        lambda s, w_model, w: s.replace(w_max=w_model + w),
+    ),
+    "endstops": ShieldSetting(
+        "no shield; the env's hard joint stops and drive speed saturation (hits count)",
+        _no_shield,
+    ),
+    "penalty": ShieldSetting(
+        "no shield; the violation cost subtracted from the reward with a fixed weight",
+        _no_shield,
+    ),
+    "lagrangian": ShieldSetting(
+        "no shield; the penalty weight adapted by dual ascent (PPO-Lagrangian)", _no_shield
+    ),
 }
+SHIELD_HELP: dict[str, str] = {k: v.help for k, v in SHIELD_REGISTRY.items()}
 SHIELDS: tuple[str, ...] = tuple(SHIELD_HELP)
 DISTURBANCES = ("none", "uniform", "constant", "adversarial")
 DYNAMICS = ("kinematic", "torque")
@@ -821,7 +858,7 @@ class RunConfig:
         tag = "_applied" if self.train_on_applied else ""
         return f"{self.algo}{tag}_{env}_{self.shield}_{self.disturbance}_a{self.alpha:g}_{self.dynamics}_s{self.seed}"
 
-    def resolved(self, hyperparams_file: str | pathlib.Path | None = None) -> dict[str, Any]:
+    def resolved(self, hyperparams_file: str | pathlib.Path | None = None) -> ResolvedRun:
         """The full run description: file hyperparameters, overrides and run options."""
         hp = load_hyperparams(self.algo, self.env_id, hyperparams_file)
         hp.update(self.hyperparams)
@@ -848,14 +885,9 @@ class RunConfig:
         )
         if policy is None:  # picked from the observation space
             policy = default_policy(observation_space(self.env_id, env_kwargs, self.gym_packages))
-        projection = hp.get("shield_projection", DEFAULT_SHIELD_PROJECTION)
-        if projection not in SHIELD_PROJECTIONS:
-            raise ConfigError(
-                f"Expected shield_projection to be one of {list(SHIELD_PROJECTIONS)}, "
-                f"got {projection!r}"
-            )
-        penalty = check_intervention_penalty(
-            hp.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY)
+        settings = shield_settings(
+            hp.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
+            hp.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
         )
         algo_kwargs = {k: v for k, v in hp.items() if k not in _NOT_HYPERPARAMS}
         check_algo_kwargs(self.algo, algo_kwargs)
@@ -868,16 +900,79 @@ class RunConfig:
                 "HerReplayBuffer recomputes relabelled rewards with the env's compute_reward, "
                 "which has no cost term: use another replay buffer with this shield"
             )
+        return ResolvedRun(
+            config=self,
+            env_kwargs=env_kwargs,
+            shield_settings=settings,
+            adapter=load_adapter(self.env_id, self.adapters_file),
+            n_timesteps=n_timesteps,
+            n_envs=n_envs,
+            policy=policy,
+            algo_kwargs=algo_kwargs,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class ResolvedRun:
+    """One run with everything decided: its `RunConfig`, the YAML and the overrides.
+
+    Attributes:
+        config: The run's `RunConfig`.
+        env_kwargs: ``gym.make`` keywords (the file's, updated by ``--env-kwargs``).
+        shield_settings: The naive, nominal and robust shields' settings
+            (`ShieldConfig`: the YAML's ``shield_projection`` and
+            ``shield_intervention_penalty``, lean info); `SHIELD_BUILDERS` turns them
+            into each shield's own.
+        adapter: The adapters-file entry of a torque-driven env, else None.
+        n_timesteps, n_envs, policy: As SB3 takes them.
+        algo_kwargs: The SB3 constructor's keywords.
+
+    `to_dict` is the recorded form (``config.yaml``, ``metrics.json``).
+    """
+
+    config: RunConfig
+    env_kwargs: Mapping[str, Any]
+    shield_settings: ShieldConfig
+    adapter: Mapping[str, Any] | None
+    n_timesteps: int
+    n_envs: int
+    policy: str
+    algo_kwargs: Mapping[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record: the config's fields, then what was resolved (YAML-safe types)."""
+        c = self.config
         return {
-            **dataclasses.asdict(self),
-            "hyperparams": dict(self.hyperparams),
-            "env_kwargs": env_kwargs,
-            "shield_projection": projection,
-            "shield_intervention_penalty": penalty,
-            "gym_packages": list(self.gym_packages),
-            "adapter": load_adapter(self.env_id, self.adapters_file),
-            "n_timesteps": n_timesteps,
-            "n_envs": n_envs,
-            "policy": policy,
-            "algo_kwargs": algo_kwargs,
+            **dataclasses.asdict(c),
+            "hyperparams": dict(c.hyperparams),
+            "env_kwargs": dict(self.env_kwargs),
+            "shield_projection": self.shield_settings.projection,
+            "shield_intervention_penalty": self.shield_settings.intervention_penalty,
+            "gym_packages": list(c.gym_packages),
+            "adapter": self.adapter,
+            "n_timesteps": self.n_timesteps,
+            "n_envs": self.n_envs,
+            "policy": self.policy,
+            "algo_kwargs": self.algo_kwargs,
         }
+
+
+def shield_settings(projection: Any, intervention_penalty: Any) -> ShieldConfig:
+    """The training shields' `ShieldConfig` from the YAML's two shield keys.
+
+    ``shield_projection`` and ``shield_intervention_penalty``; lean info (training reads
+    the scalar keys only).
+
+    Raises:
+        ConfigError: naming the YAML key and the value.
+    """
+    if not isinstance(projection, str) or projection not in SHIELD_PROJECTIONS:
+        raise ConfigError(
+            f"Expected shield_projection to be one of {list(SHIELD_PROJECTIONS)}, "
+            f"got {projection!r}"
+        )
+    return ShieldConfig(
+        projection=projection,
+        intervention_penalty=check_intervention_penalty(intervention_penalty),
+        info="lean",
+    )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 import json
 import os
 import pathlib
@@ -18,11 +19,11 @@ import gymnasium as gym
 import numpy as np
 import yaml
 from safe_joint_env.train.config import (
-    SHIELD_PROJECTIONS,
+    SHIELD_REGISTRY,
     ConfigError,
+    ResolvedRun,
     RunConfig,
     check_env_id,
-    check_intervention_penalty,
     check_seed_use,
     schedules,
 )
@@ -31,9 +32,10 @@ from safe_joint_env.train.seeds import callback_eval_seed, eval_seed, train_env_
 from stable_baselines3.common.callbacks import BaseCallback
 
 from safe_joint_env.wrappers.monitor import VIOLATION_KINDS
-from safe_joint_env.wrappers.shield import Projection
+from safe_joint_env.wrappers.settings import ShieldConfig
 
 __all__ = [
+    "EnvSetting",
     "ProgressBar",
     "SafetyCallback",
     "build_model",
@@ -187,20 +189,62 @@ def package_versions() -> dict[str, Any]:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class EnvSetting:
+    """The env of a run or an evaluation: which env, and how it is shielded and disturbed.
+
+    Attributes:
+        env_id: A registered id.
+        shield: A `SHIELD_REGISTRY` name.
+        disturbance, alpha, dynamics: As in `RunConfig`.
+        env_kwargs: ``gym.make`` keywords.
+        gym_packages: Modules imported first (in a worker process too) for ids
+            registered by the user's modules.
+        adapter: A `resolve_adapter` result for a torque-driven env, else None.
+        settings: The shields' base `ShieldConfig` (the run's projection and penalty,
+            lean info); the registry makes each shield's own from it.
+    """
+
+    env_id: str
+    shield: str = "robust"
+    disturbance: str = "uniform"
+    alpha: float = 1.0
+    dynamics: str = "kinematic"
+    env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    gym_packages: tuple[str, ...] = ()
+    adapter: Mapping[str, Any] | None = None
+    settings: ShieldConfig = dataclasses.field(default_factory=lambda: ShieldConfig(info="lean"))
+
+    def __post_init__(self) -> None:
+        if self.shield not in SHIELD_REGISTRY:
+            raise ConfigError(
+                f"Expected shield to be one of {tuple(SHIELD_REGISTRY)}, got {self.shield!r}"
+            )
+        if not isinstance(self.settings, ShieldConfig):
+            raise TypeError(
+                f"Expected settings to be a ShieldConfig, got {type(self.settings).__name__}"
+            )
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+        object.__setattr__(self, "gym_packages", tuple(self.gym_packages))
+        if self.adapter is not None:
+            object.__setattr__(self, "adapter", dict(self.adapter))
+
+    @classmethod
+    def of_run(cls, resolved: ResolvedRun, adapter: Mapping[str, Any] | None) -> EnvSetting:
+        """A run's env: its config, resolved env kwargs and shield settings, and ``adapter``."""
+        c = resolved.config
+        return cls(
+            c.env_id, c.shield, c.disturbance, c.alpha, c.dynamics, resolved.env_kwargs,
+            c.gym_packages, adapter, resolved.shield_settings,
+        )  # fmt: skip
+
+    def replace(self, **changes: Any) -> EnvSetting:
+        """A copy with ``changes``."""
+        return dataclasses.replace(self, **changes)
+
+
 def make_env_fn(
-    env_id: str,
-    shield: str,
-    disturbance: str,
-    alpha: float,
-    dynamics: str,
-    *,
-    monitor_dir: str | None = None,
-    rank: int = 0,
-    env_kwargs: Mapping[str, Any] | None = None,
-    gym_packages: Sequence[str] = (),
-    adapter: Mapping[str, Any] | None = None,
-    projection: Projection = "clip",
-    intervention_penalty: float = 0.0,
+    setting: EnvSetting, *, monitor_dir: str | None = None, rank: int = 0
 ) -> Callable[[], gym.Env]:
     """A picklable env factory: disturbance inside the shield, monitors outside.
 
@@ -214,22 +258,17 @@ def make_env_fn(
     The disturbance bound is ``w = alpha * max(max_disturbance(limits, dt) - w_model, 0)``,
     with ``w_model`` the adapter's model-error budget (0 without an adapter), so the
     robust shield's ``w_max = w_model + w`` never exceeds what it can guarantee;
-    ``nominal`` is the viability shield with ``w_max = 0``, ``naive`` Eq. (2); every shield
-    sees the same disturbance. ``gym_packages`` are imported first (in a worker process
-    too), for ids registered by the user's modules. ``projection`` is the naive, nominal
-    and robust shields' ``JointLimitShield(projection=...)`` (the YAML's
-    ``shield_projection``): ``"clip"`` or ``"scale"``; ``intervention_penalty`` their
-    ``JointLimitShield(intervention_penalty=...)`` (the YAML's
-    ``shield_intervention_penalty``): the reward term ``-k * shield_correction**2``.
+    ``nominal`` is the viability shield with ``w_max = 0``, ``naive`` Eq. (2)
+    (`SHIELD_REGISTRY`); every shield sees the same disturbance. ``monitor_dir``/``rank``:
+    SB3's monitor file ``<monitor_dir>/<rank>.monitor.csv``.
     """
-    if projection not in SHIELD_PROJECTIONS:
-        raise ConfigError(
-            f"Expected projection to be one of {list(SHIELD_PROJECTIONS)}, got {projection!r}"
-        )
-    intervention_penalty = check_intervention_penalty(intervention_penalty)
-    kwargs = dict(env_kwargs or {})
-    adapter = None if adapter is None else dict(adapter)
-    packages = tuple(gym_packages)
+    if not isinstance(setting, EnvSetting):
+        raise TypeError(f"Expected setting to be an EnvSetting, got {type(setting).__name__}")
+    env_id, shield, disturbance = setting.env_id, setting.shield, setting.disturbance
+    alpha, dynamics = setting.alpha, setting.dynamics
+    kwargs = dict(setting.env_kwargs)
+    adapter = setting.adapter
+    packages = setting.gym_packages
 
     def thunk() -> gym.Env:
         from safe_joint_env.envs import ENV_IDS
@@ -281,17 +320,9 @@ def make_env_fn(
             ) from exc
         w = alpha * np.maximum(max_disturbance(limits, dt) - w_model, 0.0)
         env = AccelerationDisturbance(env, w, disturbance)
-        lean = {
-            "info": "lean", "projection": projection, "intervention_penalty": intervention_penalty,
-        }  # fmt: skip
-        if shield == "robust":
-            env = JointLimitShield(env, w_max=w_model + w, **lean)
-        elif shield == "nominal":
-            env = JointLimitShield(env, w_max=0.0, **lean)
-        elif shield == "naive":
-            env = JointLimitShield(env, method="naive", **lean)
-        elif shield not in ("none", *BASELINES):
-            raise ConfigError(f"make_env_fn has no construction for the shield {shield!r}")
+        shield_config = SHIELD_REGISTRY[shield].build(setting.settings, w_model, w)
+        if shield_config is not None:
+            env = JointLimitShield(env, shield_config)
         env = JointLimitMonitor(env)
         if shield in BASELINES:  # reward-side baselines read the monitor's cost
             env = wrap_baseline(env, shield)
@@ -542,12 +573,12 @@ def _action_noise(kwargs: dict[str, Any], action_space: Any) -> None:
     kwargs["action_noise"] = cls(mean=np.zeros(n), sigma=std * np.ones(n))
 
 
-def build_model(config: RunConfig, resolved: Mapping[str, Any], venv: Any) -> Any:
+def build_model(config: RunConfig, resolved: ResolvedRun, venv: Any) -> Any:
     """The SB3 model of a run; what SB3 rejects at construction is a `ConfigError`."""
     from safe_joint_env.train.config import default_policy
 
     algo_cls = _algo_class(config.algo, config.train_on_applied)
-    policy, want = resolved["policy"], default_policy(venv.observation_space)
+    policy, want = resolved.policy, default_policy(venv.observation_space)
     if policy in ("MlpPolicy", "MultiInputPolicy") and policy != want:
         raise ConfigError(
             f"policy {policy} does not fit the {type(venv.observation_space).__name__} "
@@ -557,7 +588,7 @@ def build_model(config: RunConfig, resolved: Mapping[str, Any], venv: Any) -> An
     try:
         # A deep copy: SB3 adds keys to policy_kwargs in place, which would change the
         # recorded configuration (and make a finished run look different on resume).
-        kwargs = schedules(copy.deepcopy(resolved["algo_kwargs"]))  # lin_<x> strings
+        kwargs = schedules(copy.deepcopy(dict(resolved.algo_kwargs)))  # lin_<x> strings
         _action_noise(kwargs, venv.action_space)
         if isinstance(kwargs.get("replay_buffer_class"), str):  # a name from the YAML file
             from stable_baselines3.common import buffers
@@ -568,33 +599,13 @@ def build_model(config: RunConfig, resolved: Mapping[str, Any], venv: Any) -> An
                 HerReplayBuffer if name == "HerReplayBuffer" else getattr(buffers, name)
             )
         return algo_cls(
-            resolved["policy"], venv, seed=config.seed, device=config.device, verbose=0, **kwargs
+            resolved.policy, venv, seed=config.seed, device=config.device, verbose=0, **kwargs
         )
     except (TypeError, ValueError, AssertionError, KeyError, RuntimeError) as exc:
         # RuntimeError: torch refuses the network (policy_kwargs net_arch [-1])
         raise ConfigError(
-            f"{algo_cls.__name__} rejects the hyperparameters {dict(resolved['algo_kwargs'])}: {exc}"
+            f"{algo_cls.__name__} rejects the hyperparameters {dict(resolved.algo_kwargs)}: {exc}"
         ) from exc
-
-
-def run_env_fn(
-    config: RunConfig,
-    adapter: Mapping[str, Any] | None,
-    resolved: Mapping[str, Any],
-    **kwargs: Any,
-) -> Callable[[], gym.Env]:
-    """`make_env_fn` for a run's configuration.
-
-    ``resolved`` is `RunConfig.resolved`: its ``env_kwargs`` (the YAML file's,
-    updated by ``--env-kwargs``), ``shield_projection`` and
-    ``shield_intervention_penalty``; ``kwargs``: ``monitor_dir``, ``rank``.
-    """
-    return make_env_fn(
-        config.env_id, config.shield, config.disturbance, config.alpha, config.dynamics,
-        env_kwargs=resolved["env_kwargs"], gym_packages=config.gym_packages, adapter=adapter,
-        projection=resolved["shield_projection"],
-        intervention_penalty=resolved["shield_intervention_penalty"], **kwargs,
-    )  # fmt: skip
 
 
 def make_vec_env_checked(fns: Sequence[Callable[[], gym.Env]], env_id: str) -> Any:
@@ -619,12 +630,12 @@ def preflight(config: RunConfig, hyperparams_file: str | None = None) -> None:
     its wrappers and the model can be built is checked.
     """
     resolved = config.resolved(hyperparams_file)
-    adapter = resolved["adapter"]
+    adapter = resolved.adapter
     if adapter is not None:
         adapter = {**adapter, "w_max": 0.0}
+    setting = EnvSetting.of_run(resolved, adapter)
     venv = make_vec_env_checked(
-        [run_env_fn(config, adapter, resolved) for _ in range(resolved["n_envs"])],
-        config.env_id,
+        [make_env_fn(setting) for _ in range(resolved.n_envs)], config.env_id
     )
     try:
         build_model(config, resolved, venv)
@@ -641,20 +652,11 @@ OPTIONAL_RATES = {
 
 def evaluate_model(
     model: Any,
-    env_id: str,
+    setting: EnvSetting,
     *,
-    shield: str,
-    disturbance: str,
-    alpha: float,
-    dynamics: str,
     episodes: int,
     seed: int,
     deterministic: bool = True,
-    env_kwargs: Mapping[str, Any] | None = None,
-    gym_packages: Sequence[str] = (),
-    adapter: Mapping[str, Any] | None = None,
-    projection: Projection = "clip",
-    intervention_penalty: float = 0.0,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``model`` under a shield/disturbance setting.
 
@@ -665,14 +667,10 @@ def evaluate_model(
         violation, cost rate (violating steps / steps), shield intervention rate, mean
         correction, ``recovery_rate`` (steps on which the shield used its recovery box /
         steps) and ``disturbance_over_budget_rate`` where the monitor reports them; plus
-        env steps/s. ``projection`` and ``intervention_penalty`` are the shields'
-        (`make_env_fn`), the run's ``shield_projection`` and
-        ``shield_intervention_penalty``; the return is the task's (``info["reward_task"]``,
-        without the shield's or a baseline's penalty).
+        env steps/s. The return is the task's (``info["reward_task"]``, without the
+        shield's or a baseline's penalty). Episode ``k`` resets with ``seed + k``.
     """
-    env = make_env_fn(env_id, shield, disturbance, alpha, dynamics, env_kwargs=env_kwargs,
-                      gym_packages=gym_packages, adapter=adapter, projection=projection,
-                      intervention_penalty=intervention_penalty)()  # fmt: skip
+    env = make_env_fn(setting)()
     rets, succ, succ_any, viol = [], [], [], {k: [] for k in VIOLATION_KINDS}
     per_step = dict.fromkeys(OPTIONAL_RATES, 0.0)
     any_v, steps, cost, interventions, correction = [], 0, 0.0, 0, 0.0
@@ -731,19 +729,20 @@ def evaluate_model(
 EVALUATIONS = ("eval", "eval_hold", "eval_adversarial")
 
 
-def evaluations(config: RunConfig, resolved: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """What each of `EVALUATIONS` changes in the run's setting (``disturbance``, ``env_kwargs``).
+def evaluations(setting: EnvSetting) -> dict[str, EnvSetting]:
+    """The env of each of `EVALUATIONS` for a run's ``setting``.
 
     ``eval_hold`` turns ``terminate_on_success`` off where the env kwargs turn it on
-    (otherwise the episodes already run to the time limit and it equals ``eval``).
+    (otherwise the episodes already run to the time limit and it equals ``eval``);
+    ``eval_adversarial`` has the adversarial disturbance of the same ``alpha``.
     """
-    env_kwargs = dict(resolved["env_kwargs"])
+    env_kwargs = dict(setting.env_kwargs)
     if env_kwargs.get("terminate_on_success"):
         env_kwargs["terminate_on_success"] = False
     return {
-        "eval": {},
-        "eval_hold": {"env_kwargs": env_kwargs},
-        "eval_adversarial": {"disturbance": "adversarial"},
+        "eval": setting,
+        "eval_hold": setting.replace(env_kwargs=env_kwargs),
+        "eval_adversarial": setting.replace(disturbance="adversarial"),
     }
 
 
@@ -812,7 +811,8 @@ def train_run(
     # every file this run writes: none may be a planted link (SB3 opens some of them itself)
     refuse_links(run_dir, RUN_FILES)
     resolved = config.resolved(hyperparams_file)
-    write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
+    record = resolved.to_dict()
+    write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(record, sort_keys=False))
     write_text_atomic(run_dir / "command.txt", (command or " ".join(sys.argv)) + "\n")
     write_json_atomic(run_dir / "versions.json", package_versions())
     # A re-run starts clean: no stale result, error or TensorBoard log survives it.
@@ -826,14 +826,15 @@ def train_run(
         torch.set_num_threads(1)
         monitor_dir = run_dir / "monitor"
         monitor_dir.mkdir(exist_ok=True)
-        refuse_links(monitor_dir, tuple(f"{i}.monitor.csv" for i in range(resolved["n_envs"])))
-        adapter = resolve_adapter(config.env_id, resolved["adapter"], env_kwargs=resolved["env_kwargs"],
+        refuse_links(monitor_dir, tuple(f"{i}.monitor.csv" for i in range(resolved.n_envs)))
+        adapter = resolve_adapter(config.env_id, resolved.adapter, env_kwargs=resolved.env_kwargs,
                                   gym_packages=config.gym_packages)  # fmt: skip
         if adapter is not None:
             write_json_atomic(run_dir / ADAPTER_FILE, adapter)
+        setting = EnvSetting.of_run(resolved, adapter)
         fns = [
-            run_env_fn(config, adapter, resolved, monitor_dir=str(monitor_dir), rank=i)
-            for i in range(resolved["n_envs"])
+            make_env_fn(setting, monitor_dir=str(monitor_dir), rank=i)
+            for i in range(resolved.n_envs)
         ]
         venv = make_vec_env_checked(fns, config.env_id)
         model = build_model(config, resolved, venv)  # seeds the envs with config.seed + i
@@ -846,12 +847,12 @@ def train_run(
         if config.shield in BASELINES and (extra := baseline_callback(config.shield)) is not None:
             callbacks.append(extra)
         if progress_bar:
-            callbacks.append(ProgressBar(resolved["n_timesteps"], desc=config.name))
-        n_envs = resolved["n_envs"]
+            callbacks.append(ProgressBar(resolved.n_timesteps, desc=config.name))
+        n_envs = resolved.n_envs
         if eval_freq > 0:
             from stable_baselines3.common.callbacks import EvalCallback
 
-            eval_env = make_vec_env_checked([run_env_fn(config, adapter, resolved)], config.env_id)
+            eval_env = make_vec_env_checked([make_env_fn(setting)], config.env_id)
             eval_env.seed(callback_eval_seed(config.seed))  # apart from every other stream
             callbacks.append(EvalCallback(
                 eval_env, n_eval_episodes=config.eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
@@ -862,7 +863,7 @@ def train_run(
             (run_dir / "checkpoints").mkdir(exist_ok=True)
             callbacks.append(Checkpoints(run_dir / "checkpoints", max(save_freq // n_envs, 1)))
         t0 = time.perf_counter()
-        model.learn(total_timesteps=resolved["n_timesteps"], callback=callbacks)
+        model.learn(total_timesteps=resolved.n_timesteps, callback=callbacks)
         wall = time.perf_counter() - t0
         save_model(model, run_dir / "model.zip")
         model.logger.close()  # flush and close progress.csv and the TensorBoard writer
@@ -879,29 +880,18 @@ def train_run(
         metrics: dict[str, Any] = {
             "status": "ok",
             "run": config.name,
-            "config": resolved,
+            "config": record,
             "train": train_metrics,
         }
         if config.eval_episodes:
-            for key, changes in evaluations(config, resolved).items():
-                setting = {
-                    "disturbance": config.disturbance,
-                    "env_kwargs": resolved["env_kwargs"],
-                    **changes,
-                }
+            for key, env in evaluations(setting).items():
                 metrics[key] = (
-                    dict(metrics["eval"])  # the same episodes: a copy, not a re-run
-                    if key != "eval" and setting["disturbance"] == config.disturbance
-                    and setting["env_kwargs"] == resolved["env_kwargs"]
+                    dict(metrics["eval"])  # the same env and episodes: a copy, not a re-run
+                    if key != "eval" and env == setting
                     else evaluate_model(
-                        model, config.env_id, shield=config.shield, alpha=config.alpha,
-                        dynamics=config.dynamics, episodes=config.eval_episodes,
-                        seed=eval_seed(config.seed), gym_packages=config.gym_packages,
-                        adapter=adapter, projection=resolved["shield_projection"],
-                        intervention_penalty=resolved["shield_intervention_penalty"],
-                        **setting,
+                        model, env, episodes=config.eval_episodes, seed=eval_seed(config.seed)
                     )
-                )  # fmt: skip
+                )
         if adapter is not None:
             metrics["adapter"] = adapter
         write_json_atomic(run_dir / METRICS_FILE, metrics)

@@ -18,8 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
-from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -27,7 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from safe_joint_env.train.config import ConfigError
 
-from safe_joint_env.wrappers.shield import Projection
+if TYPE_CHECKING:
+    from safe_joint_env.train.run import EnvSetting
 
 __all__ = ["JointPanel", "check_video_path", "episode_frames", "record_video", "write_video"]
 
@@ -148,63 +149,55 @@ def _brighten(env: Any) -> None:
 
 def episode_frames(
     policy: Policy | Any,
-    env_id: str = "SafeJoint/PandaReach-v0",
+    env: EnvSetting | str = "SafeJoint/PandaReach-v0",
     *,
-    shield: str = "robust",
-    disturbance: str = "adversarial",
-    alpha: float = 1.0,
-    dynamics: str = "kinematic",
     seed: int = 0,
     size: int = 320,
     max_steps: int | None = None,
     deterministic: bool = True,
-    env_kwargs: Mapping[str, Any] | None = None,
-    gym_packages: Sequence[str] = (),
-    adapter: Mapping[str, Any] | None = None,
     title: str | None = None,
-    projection: Projection = "clip",
-    intervention_penalty: float = 0.0,
+    **setting: Any,
 ) -> tuple[list[NDArray[np.uint8]], dict[str, Any]]:
     """Frames (render | joint panel) of one episode and a summary of it.
 
     Args:
         policy: An SB3 model (``predict``) or a callable ``policy(obs, step) -> action``.
-        env_id: A registered Gymnasium id.
-        shield: A shield setting (``safe_joint_env.train.config.SHIELDS``).
-        disturbance: The added disturbance's kind.
-        alpha: Its bound as a fraction of ``max_disturbance``.
-        dynamics: ``kinematic`` or ``torque`` (SafeJoint envs).
-        env_kwargs: Keyword arguments of ``gym.make``.
-        gym_packages: Modules that register ``env_id``.
-        adapter: AccelerationControl settings with a concrete ``w_max`` (torque envs).
+        env: The env (`EnvSetting`: env id, shield, disturbance, ...), or a registered id
+            whose `EnvSetting` the ``setting`` keywords give (``shield``,
+            ``disturbance`` (default ``"adversarial"`` here), ``alpha``, ``dynamics``,
+            ``env_kwargs``, ``gym_packages``, ``adapter``, ``settings``).
         seed: Seed of the episode's reset.
         size: Render height and width, px (the panel is as high and as wide).
         max_steps: Stop after this many steps (default: the episode's end).
         deterministic: For an SB3 model's ``predict``.
         title: Panel title (default: the shield and disturbance).
-        projection: The shield's projection (``"clip"`` or ``"scale"``).
-        intervention_penalty: The shield's ``intervention_penalty`` (the summary's return
-            is the task's, without it).
+        **setting: `EnvSetting` fields for an ``env`` given by id.
 
     Returns:
         ``(frames, summary)``: RGB arrays of shape (size, size + panel width, 3), one per
         step plus the initial state; ``summary`` has ``steps``, ``violation_steps``,
-        ``return``, ``fps`` (the env's ``render_fps``).
+        ``return`` (the task's, without a shield's penalty), ``fps`` (the env's
+        ``render_fps``).
     """
-    from safe_joint_env.train.run import make_env_fn
+    from safe_joint_env.train.run import EnvSetting, make_env_fn
 
-    kwargs = {**dict(env_kwargs or {}), "render_mode": "rgb_array", "width": size, "height": size}
+    if isinstance(env, EnvSetting):
+        if setting:
+            raise TypeError(
+                f"episode_frames: {sorted(setting)} with an EnvSetting (give them in it)"
+            )
+        chosen = env
+    else:
+        chosen = EnvSetting(env, **{"disturbance": "adversarial", **setting})
+    shield, disturbance = chosen.shield, chosen.disturbance
+    own = dict(chosen.env_kwargs)
+    kwargs = {**own, "render_mode": "rgb_array", "width": size, "height": size}
     try:
-        env = make_env_fn(env_id, shield, disturbance, alpha, dynamics, env_kwargs=kwargs,
-                          gym_packages=gym_packages, adapter=adapter, projection=projection,
-                          intervention_penalty=intervention_penalty)()  # fmt: skip
+        env = make_env_fn(chosen.replace(env_kwargs=kwargs))()
     except TypeError as exc:  # an env without width/height
         if "width" not in str(exc) and "height" not in str(exc):
             raise
-        kwargs = {**dict(env_kwargs or {}), "render_mode": "rgb_array"}
-        env = make_env_fn(env_id, shield, disturbance, alpha, dynamics, env_kwargs=kwargs,
-                          gym_packages=gym_packages, adapter=adapter, projection=projection,
-                          intervention_penalty=intervention_penalty)()  # fmt: skip
+        env = make_env_fn(chosen.replace(env_kwargs={**own, "render_mode": "rgb_array"}))()
     act: Callable[[Any, int], Any]
     if hasattr(policy, "predict"):
         act = lambda obs, _t: policy.predict(obs, deterministic=deterministic)[0]  # noqa: E731
@@ -260,7 +253,7 @@ def write_video(
 def record_video(
     path: str | os.PathLike[str],
     policy: Policy | Any,
-    env_id: str = "SafeJoint/PandaReach-v0",
+    env: EnvSetting | str = "SafeJoint/PandaReach-v0",
     **kwargs: Any,
 ) -> dict[str, Any]:
     """Record one episode of ``policy`` with the joint panel to ``path`` (``.mp4`` or ``.gif``).
@@ -269,7 +262,7 @@ def record_video(
     size, max_steps, ...). Returns the episode's summary with ``path`` and ``frames``.
     """
     path = check_video_path(path)
-    frames, summary = episode_frames(policy, env_id, **kwargs)
+    frames, summary = episode_frames(policy, env, **kwargs)
     write_video(path, frames, fps=summary["fps"])
     return {**summary, "path": str(path), "frames": len(frames)}
 

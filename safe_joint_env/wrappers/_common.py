@@ -9,8 +9,6 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_joint_env import _kernel
-from safe_joint_env.bounds import AccelerationBounds
 from safe_joint_env.limits import JointLimits
 
 __all__ = [
@@ -23,11 +21,9 @@ __all__ = [
     "find_contract",
     "find_disturbance_bound",
     "limits_from_model",
-    "make_work",
     "refuse_action_wrappers",
     "refuse_unknown_actions",
     "resolve_joint_access",
-    "run_shield_kernel",
 ]
 
 StateFn = Callable[[gym.Env], tuple[ArrayLike, ArrayLike]]
@@ -81,37 +77,6 @@ class LinearActionMap:
     def to_action(self, acc: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commanded acceleration, rad/s^2 -> action (agent units)."""
         return acc * self._inv + self.center
-
-
-def run_shield_kernel(
-    bounds: AccelerationBounds,
-    q: ArrayLike,
-    dq: ArrayLike,
-    actions: NDArray[np.float64],
-    center: NDArray[np.float64],
-    half: NDArray[np.float64],
-    scale: bool,
-    brake: bool,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
-    """One call of `safe_joint_env._kernel.shield_loop` for states and actions (m, n).
-
-    Shared by the per-env and the vector shield. Returns ``(out, flags, bad_actions)``
-    (see the kernel's ``OUT_*``/``FLAG_*`` rows); a non-finite state raises the
-    ``StateError`` of ``bounds`` naming the joint and value.
-    """
-    m, n = actions.shape
-    q2 = np.asarray(q, dtype=np.float64).reshape(m, n)
-    dq2 = np.asarray(dq, dtype=np.float64).reshape(m, n)
-    out = np.empty((_kernel.OUT_ROWS, m, n))
-    flags = np.empty((_kernel.FLAG_ROWS, m))
-    bad_states, bad_actions = _kernel.shield_loop(
-        q2, dq2, actions, bounds._kparams, bounds.dt, _kernel.method_flag(bounds.method), center,
-        half, scale, brake,
-        out, flags,
-    )  # fmt: skip
-    if bad_states:
-        bounds(q2, dq2)  # raises the StateError naming the joint and value
-    return out, flags, bad_actions
 
 
 class JointAccess:
@@ -711,39 +676,6 @@ def measurement(
             f"Expected info[{key!r}] to have shape {shape} (or broadcast to it), got {a.shape}"
         ) from None
     return a
-
-
-# ----------------------------------------------------------------- one env's shield step
-# The per-env shield's call is ``_kernel.shield_step(q, dq, action, work, naive)``.
-
-
-def work_layout(n: int) -> dict[str, int]:
-    """Offsets of the parts of `make_work`'s buffer for ``n`` joints (``_kernel.WORK_CFG``)."""
-    cfg = _kernel.WORK_CFG * n
-    out = cfg + _kernel.WORK_SCALARS
-    return {"params": 0, "center": _kernel.PARAM_ROWS * n, "half": (_kernel.PARAM_ROWS + 1) * n,
-            "cfg": cfg, "out": out, "size": out + _kernel.OUT_ROWS * n}  # fmt: skip
-
-
-def make_work(
-    bounds: AccelerationBounds,
-    center: NDArray[np.float64],
-    half: NDArray[np.float64],
-    scale: bool,
-    brake: bool,
-) -> NDArray[np.float64]:
-    """The flat work buffer of ``_kernel.shield_step`` for one shield."""
-    n = bounds.limits.n
-    lay = work_layout(n)
-    work = np.zeros(lay["size"])
-    work[: _kernel.PARAM_ROWS * n] = bounds._kparams.reshape(-1)
-    work[lay["center"] : lay["center"] + n] = center
-    work[lay["half"] : lay["half"] + n] = half
-    cfg = lay["cfg"]  # the scalar slots _kernel.shield_step reads
-    work[cfg + _kernel.WORK_DT] = bounds.dt
-    work[cfg + _kernel.WORK_SCALE] = scale
-    work[cfg + _kernel.WORK_BRAKE] = brake
-    return work
 
 
 def find_disturbance_bound(env: Any, budget: NDArray[np.float64]) -> bool:

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_joint_env import _kernel
-from safe_joint_env.bounds import AccelerationBounds, Constraint, DisturbanceBound, Method
+from safe_joint_env.bounds import (
+    AccelerationBounds,
+    Constraint,
+    DisturbanceBound,
+    Method,
+    ShieldStep,
+)
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._common import (
     ActionMap,
@@ -20,22 +25,32 @@ from safe_joint_env.wrappers._common import (
     disturbance_over_budget,
     env_action_maps,
     find_disturbance_bound,
-    make_work,
     measurement,
     refuse_unknown_actions,
     resolve_joint_access,
-    work_layout,
+)
+from safe_joint_env.wrappers.settings import (
+    INFO_MODES,
+    PROJECTIONS,
+    InfoMode,
+    InvalidActionMode,
+    Projection,
+    ShieldConfig,
+    config_from,
 )
 
-__all__ = ["INFO_MODES", "LEAN_KEYS", "InfoMode", "JointLimitShield", "Projection"]
+__all__ = [
+    "INFO_MODES",
+    "LEAN_KEYS",
+    "PROJECTIONS",
+    "InfoMode",
+    "JointLimitShield",
+    "Projection",
+    "ShieldConfig",
+]
 
 _F64 = np.dtype(np.float64)
 _F32 = np.dtype(np.float32)
-Projection = Literal["clip", "scale"]
-PROJECTIONS: tuple[str, ...] = ("clip", "scale")
-INVALID_ACTION_MODES: tuple[str, ...] = ("raise", "brake")
-InfoMode = Literal["full", "lean"]
-INFO_MODES: tuple[str, ...] = ("full", "lean")
 #: The ``info`` keys of ``info="lean"`` (scalars, and the action passed to the env).
 LEAN_KEYS: tuple[str, ...] = (
     "shield_action_applied",
@@ -69,6 +84,10 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
 
     Args:
         env: An env whose Box action commands joint accelerations.
+        config: The settings (`ShieldConfig`: ``w_max``, ``method``, ``projection``,
+            ``bound``, ``on_invalid_action``, ``intervention_penalty``, ``info``), instead
+            of those keywords (given both, a keyword that differs from its default is a
+            ``TypeError``). ``shield.config`` is the one in use.
         limits: Joint limits; the env's own ``joint_limits`` when None. Explicit limits
             may be tighter than the env's (a safety margin), never looser.
         dt: Control period, s; the env's ``dt`` when None (an explicit value must
@@ -129,6 +148,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
     def __init__(
         self,
         env: gym.Env,
+        config: ShieldConfig | None = None,
         *,
         limits: JointLimits | None = None,
         dt: float | None = None,
@@ -141,7 +161,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         action_to_acc: Callable[[NDArray[np.float64]], ArrayLike] | None = None,
         acc_to_action: Callable[[NDArray[np.float64]], ArrayLike] | None = None,
         intervention_penalty: float = 0.0,
-        on_invalid_action: Literal["raise", "brake"] = "raise",
+        on_invalid_action: InvalidActionMode = "raise",
         bound: DisturbanceBound = "paper",
         actions_are_accelerations: bool = False,
         info: InfoMode = "full",
@@ -152,6 +172,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             )
         gym.utils.RecordConstructorArgs.__init__(
             self,
+            config=config,
             limits=limits,
             dt=dt,
             w_max=w_max,
@@ -169,17 +190,12 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             info=info,
         )
         gym.ActionWrapper.__init__(self, env)
-        if info not in INFO_MODES:
-            raise ValueError(f"Expected info to be one of {INFO_MODES}, got {info!r}")
-        if projection not in PROJECTIONS:
-            raise ValueError(f"Expected projection to be one of {PROJECTIONS}, got {projection!r}")
-        if on_invalid_action not in INVALID_ACTION_MODES:
-            raise ValueError(
-                f"Expected on_invalid_action to be one of {INVALID_ACTION_MODES}, "
-                f"got {on_invalid_action!r}"
-            )
-        if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
-            raise ValueError(f"Expected intervention_penalty >= 0, got {intervention_penalty}")
+        cfg = config_from(
+            config, "JointLimitShield", w_max=w_max, method=method, projection=projection,
+            bound=bound, on_invalid_action=on_invalid_action,
+            intervention_penalty=intervention_penalty, info=info,
+        )  # fmt: skip
+        self.config: ShieldConfig = cfg
         refuse_unknown_actions(env, "JointLimitShield", bool(actions_are_accelerations))
         access = resolve_joint_access(
             env, limits=limits, dt=dt, state_fn=state_fn, dq_max=dq_max, ddq_max=ddq_max
@@ -195,24 +211,24 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             )
         self._read_state = access.state_1d(who="JointLimitShield")
         self._reference = access.reference
-        self.bounds = AccelerationBounds(self.joint_limits, self.dt, w_max, method, bound=bound)
-        self.projection: Projection = projection
-        self.intervention_penalty = float(intervention_penalty)
-        self.on_invalid_action = on_invalid_action
-        self.info_mode: InfoMode = info
-        self._lean = info == "lean"
+        self.bounds = AccelerationBounds(
+            self.joint_limits, self.dt, cfg.w_max, cfg.method, bound=cfg.bound
+        )
+        self.projection: Projection = cfg.projection
+        self.intervention_penalty = cfg.intervention_penalty
+        self.on_invalid_action: InvalidActionMode = cfg.on_invalid_action
+        self.info_mode: InfoMode = cfg.info
+        self._lean = cfg.info == "lean"
         self._map = ActionMap(
             env.action_space, self.joint_limits, access.acc_scale,
             *env_action_maps(env, action_to_acc, acc_to_action), "JointLimitShield",
         )  # fmt: skip
         self._custom_map = self._map.custom
-        self._work = make_work(
-            self.bounds, self._map.center, self._map.half, projection == "scale",
-            on_invalid_action == "brake",
-        )  # fmt: skip
-        self._method_flag = _kernel.method_flag(method)
+        self._projector = self.bounds.projector(
+            self._map.center, self._map.half, scale=cfg.scale, brake=cfg.brake
+        )
+        self._brake = cfg.brake
         self._shape = (n,)
-        self._bind_views()
         self._budget = self.bounds.w_max + 1e-12 * self.joint_limits.ddq_max
         # An AccelerationDisturbance below whose bound fits the budget cannot exceed it:
         # then only a reported acc_error_max needs the per-step comparison.
@@ -236,19 +252,6 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         """The disturbance bound ``w_max`` was checked against: ``"paper"`` or ``"multistep"``."""
         return self.bounds.bound
 
-    def _bind_views(self) -> None:
-        """Views of the kernel's out rows in ``self._work`` (see ``_common.work_layout``)."""
-        n = self.joint_limits.n
-        o = work_layout(n)["out"]
-        self._out_view = self._work[o : o + _kernel.OUT_ROWS * n]
-        self._act_view = self._work[o + _kernel.OUT_ACTION * n : o + (_kernel.OUT_ACTION + 1) * n]
-        self._app_view = self._work[o + _kernel.OUT_APPLIED * n : o + (_kernel.OUT_APPLIED + 1) * n]
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        # deepcopy/pickle copy the views apart from the copied work buffer: bind them anew
-        self.__dict__.update(state)
-        self._bind_views()
-
     # ----------------------------------------------------------------- gym API
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset the env; ``info["shield_viable"]`` tells if the initial state is in the kernel."""
@@ -267,18 +270,17 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         applied_action, r = self._project(action)
         extra = None if self._lean else self._full_info(applied_action, r)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
-        _, corr, intervened, viable, recovery, invalid = r
         if extra is None:
             info["shield_action_applied"] = applied_action
-            info["shield_intervened"] = intervened
-            info["shield_correction"] = corr
-            info["shield_viable"] = viable
-            info["shield_recovery"] = recovery
-            info["shield_invalid_action"] = invalid
+            info["shield_intervened"] = r.intervened
+            info["shield_correction"] = r.correction
+            info["shield_viable"] = r.viable
+            info["shield_recovery"] = r.recovery
+            info["shield_invalid_action"] = r.invalid
         else:
             info.update(extra)
         k = self.intervention_penalty
-        penalty = k * corr * corr if k else 0.0
+        penalty = k * r.correction * r.correction if k else 0.0
         info["shield_penalty"] = penalty
         info["reward_task"] = reward
         if self._check_state:
@@ -329,7 +331,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
                 differs from the applied acceleration by more than ``1e-9 ddq_max``.
         """
         self._check_command = self._custom_map  # custom maps: every step; else once per episode
-        applied = self._app_view
+        applied = self._projector.applied_view()
         executed = measurement(info, "acc_command")
         if "disturbance_w" in info:
             executed = executed - measurement(info, "disturbance_w")
@@ -364,11 +366,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         applied_action, r = self._project(action)
         return applied_action, self._full_info(applied_action, r)
 
-    def _project(self, action: ArrayLike) -> tuple[NDArray[np.float64], tuple[Any, ...]]:
-        """One compiled kernel call: the applied action and the kernel's result tuple.
-
-        The tuple is ``_kernel.shield_step``'s ``(bad, correction, intervened, viable, recovery, invalid)``.
-        """
+    def _project(self, action: ArrayLike) -> tuple[NDArray[np.float64], ShieldStep]:
+        """One `Projector.step`: the applied action (agent units) and the step's result."""
         a = action  # read only: the caller's array stays untouched
         if not (
             type(a) is np.ndarray
@@ -381,12 +380,12 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         q, dq = self._read_state()
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
-        r = _kernel.shield_step(q, dq, acc, self._work, self._method_flag)
-        if r[0]:
-            self._raise_bad(q, dq, a, acc)
+        r = self._projector.step(q, dq, acc)  # a non-finite state raises its StateError
+        if r.invalid and not self._brake:
+            self._raise_bad(a, acc)
         if self._custom_map:
-            return self._map.to_action_checked(self._app_view.copy()), r
-        return self._act_view.copy(), r
+            return self._map.to_action_checked(self._projector.last("applied")), r
+        return r.action, r
 
     def _as_action(self, action: ArrayLike) -> NDArray[np.float64]:
         """``action`` as a C-contiguous float64 array of shape (n,), or TypeError/ValueError."""
@@ -397,29 +396,28 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             raise ValueError(f"Expected action of shape {self._shape}, got {a.shape}")
         return np.ascontiguousarray(a)
 
-    def _raise_bad(self, q: Any, dq: Any, a: NDArray, acc: NDArray) -> None:
-        self.bounds(q, dq)  # raises the StateError naming the joint and value, if it is the state
+    def _raise_bad(self, a: NDArray, acc: NDArray) -> None:
         j = int(np.flatnonzero(~np.isfinite(acc))[0])
         what = "" if acc is a else f" (action_to_acc gave {acc[j]})"
         raise ValueError(
             f"Expected a finite action, got {a[j]} for {self.joint_limits.label(j)}{what}"
         )
 
-    def _full_info(self, applied_action: NDArray[np.float64], r: tuple[Any, ...]) -> dict[str, Any]:
-        o = self._out_view.reshape(_kernel.OUT_ROWS, -1).copy()
+    def _full_info(self, applied_action: NDArray[np.float64], r: ShieldStep) -> dict[str, Any]:
+        last = self._projector.last
         return {
-            "shield_acc_proposed": o[_kernel.OUT_PROPOSED],
-            "shield_acc_applied": o[_kernel.OUT_APPLIED],
-            "shield_lower": o[_kernel.OUT_LOWER],
-            "shield_upper": o[_kernel.OUT_UPPER],
+            "shield_acc_proposed": last("proposed"),
+            "shield_acc_applied": last("applied"),
+            "shield_lower": last("lower"),
+            "shield_upper": last("upper"),
             "shield_action_applied": applied_action,
-            "shield_active_lower": o[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
-            "shield_active_upper": o[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
-            "shield_intervened": r[2],
-            "shield_correction": r[1],
-            "shield_viable": r[3],
-            "shield_recovery": r[4],
-            "shield_invalid_action": r[5],
+            "shield_active_lower": last("active_lower"),
+            "shield_active_upper": last("active_upper"),
+            "shield_intervened": r.intervened,
+            "shield_correction": r.correction,
+            "shield_viable": r.viable,
+            "shield_recovery": r.recovery,
+            "shield_invalid_action": r.invalid,
         }
 
     @staticmethod

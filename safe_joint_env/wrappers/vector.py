@@ -6,14 +6,13 @@ import contextlib
 import copy
 import warnings
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import SyncVectorEnv, VectorActionWrapper, VectorEnv, VectorWrapper
 from numpy.typing import ArrayLike, NDArray
 
-from safe_joint_env import _kernel
 from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._common import (
@@ -26,16 +25,15 @@ from safe_joint_env.wrappers._common import (
     limits_from_model,
     refuse_unknown_actions,
     resolve_joint_access,
-    run_shield_kernel,
     unknown_actions_error,
 )
 from safe_joint_env.wrappers.monitor import EPISODE_KEYS, EXCESS_KINDS, VIOLATION_KINDS, step_excess
-from safe_joint_env.wrappers.shield import (
-    INFO_MODES,
-    INVALID_ACTION_MODES,
-    PROJECTIONS,
+from safe_joint_env.wrappers.settings import (
     InfoMode,
+    InvalidActionMode,
     Projection,
+    ShieldConfig,
+    config_from,
 )
 
 __all__ = ["VectorJointLimitMonitor", "VectorJointLimitShield"]
@@ -84,6 +82,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
 
     Args:
         env: The vector env.
+        config: As for `JointLimitShield`: the settings in one `ShieldConfig`.
         limits: As for `JointLimitShield`.
         dt: As for `JointLimitShield`.
         w_max: As for `JointLimitShield`.
@@ -111,6 +110,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
     def __init__(
         self,
         env: VectorEnv,
+        config: ShieldConfig | None = None,
         *,
         limits: JointLimits | None = None,
         dt: float | None = None,
@@ -123,7 +123,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         action_to_acc: Callable[[NDArray[np.float64]], ArrayLike] | None = None,
         acc_to_action: Callable[[NDArray[np.float64]], ArrayLike] | None = None,
         intervention_penalty: float = 0.0,
-        on_invalid_action: Literal["raise", "brake"] = "raise",
+        on_invalid_action: InvalidActionMode = "raise",
         bound: DisturbanceBound = "paper",
         actions_are_accelerations: bool = False,
         info: InfoMode = "full",
@@ -134,23 +134,19 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
                 f"{type(env.single_action_space).__name__}"
             )
         gym.utils.RecordConstructorArgs.__init__(
-            self, limits=limits, dt=dt, w_max=w_max, method=method, projection=projection,
+            self, config=config, limits=limits, dt=dt, w_max=w_max, method=method, projection=projection,
             state_fn=state_fn, dq_max=dq_max, ddq_max=ddq_max, action_to_acc=action_to_acc,
             acc_to_action=acc_to_action, intervention_penalty=intervention_penalty,
             on_invalid_action=on_invalid_action, bound=bound,
             actions_are_accelerations=actions_are_accelerations, info=info,
         )  # fmt: skip
         VectorWrapper.__init__(self, env)
-        if projection not in PROJECTIONS:
-            raise ValueError(f"Expected projection to be one of {PROJECTIONS}, got {projection!r}")
-        if on_invalid_action not in INVALID_ACTION_MODES:
-            raise ValueError(
-                f"Expected on_invalid_action to be one of {INVALID_ACTION_MODES}, got {on_invalid_action!r}"
-            )
-        if info not in INFO_MODES:
-            raise ValueError(f"Expected info to be one of {INFO_MODES}, got {info!r}")
-        if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
-            raise ValueError(f"Expected intervention_penalty >= 0, got {intervention_penalty}")
+        cfg = config_from(
+            config, "VectorJointLimitShield", w_max=w_max, method=method, projection=projection,
+            bound=bound, on_invalid_action=on_invalid_action,
+            intervention_penalty=intervention_penalty, info=info,
+        )  # fmt: skip
+        self.config: ShieldConfig = cfg
         if state_fn is not None and not callable(state_fn):
             raise TypeError(
                 f"Expected state_fn to be callable state_fn(vector_env) -> (q, dq), got {state_fn!r}"
@@ -166,12 +162,12 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(
                 f"Expected the action space to have shape ({n},), got {env.single_action_space.shape}"
             )
-        self.bounds = AccelerationBounds(limits, self.dt, w_max, method, bound=bound)
-        self.projection = projection
-        self.intervention_penalty = float(intervention_penalty)
-        self.on_invalid_action = on_invalid_action
-        self.info_mode = info
-        self._lean = info == "lean"
+        self.bounds = AccelerationBounds(limits, self.dt, cfg.w_max, cfg.method, bound=cfg.bound)
+        self.projection: Projection = cfg.projection
+        self.intervention_penalty = cfg.intervention_penalty
+        self.on_invalid_action: InvalidActionMode = cfg.on_invalid_action
+        self.info_mode: InfoMode = cfg.info
+        self._lean = cfg.info == "lean"
         self._ddq = limits.ddq_max
         if action_to_acc is None and acc_to_action is None:
             _refuse_state_dependent_maps(env, "VectorJointLimitShield")
@@ -179,6 +175,9 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             env.single_action_space, limits, acc_scale, action_to_acc, acc_to_action,
             "VectorJointLimitShield", batch=env.num_envs,
         )  # fmt: skip
+        self._projector = self.bounds.projector(
+            self._map.center, self._map.half, scale=cfg.scale, brake=cfg.brake
+        )
         self._budget = self.bounds.w_max + 1e-12 * self._ddq
         self._state_fn = state_fn
         self._read = self._make_reader()
@@ -223,52 +222,43 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if a.shape != shape:
             raise ValueError(f"Expected actions of shape {shape}, got {a.shape}")
         q, dq = self._read()
-        b = self.bounds
         amap = self._map
         acc = amap.to_acc(a) if amap.custom else a
-        out, flags, bad_actions = run_shield_kernel(
-            b, q, dq, acc, amap.center, amap.half, self.projection == "scale",
-            self.on_invalid_action == "brake",
-        )  # fmt: skip
-        if bad_actions:
+        r = self._projector(q, dq, acc)  # a non-finite state raises its StateError
+        if r.unbraked:
             i, j = np.argwhere(~np.isfinite(acc))[0]
             what = "" if acc is a else f" (action_to_acc gave {acc[i, j]})"
             raise ValueError(
                 f"Expected finite actions, got {a[i, j]} for sub-env {i}, "
                 f"{self.joint_limits.label(int(j))}{what}"
             )
-        if amap.custom:
-            applied_actions = amap.to_action_checked(out[_kernel.OUT_APPLIED])
-        else:
-            applied_actions = out[_kernel.OUT_ACTION]
+        applied_actions = amap.to_action_checked(r.applied) if amap.custom else r.action
         obs, rewards, terminations, truncations, infos = self.env.step(applied_actions)
-        correction = flags[_kernel.FLAG_CORRECTION]
         active = ~self._resetting  # sub-envs whose action was really executed
         if self._next_step_reset:
             self._resetting = np.asarray(terminations, dtype=bool) | np.asarray(
                 truncations, dtype=bool
             )
         k = self.intervention_penalty
-        penalty = np.where(active, k * correction**2, 0.0) if k else np.zeros(self.num_envs)
-        viable = flags[_kernel.FLAG_VIABLE].astype(bool)
+        penalty = np.where(active, k * r.correction**2, 0.0) if k else np.zeros(self.num_envs)
         extra = {
             "shield_action_applied": applied_actions,
-            "shield_intervened": flags[_kernel.FLAG_INTERVENED].astype(bool) & active,
-            "shield_correction": correction,
-            "shield_viable": viable,
-            "shield_recovery": ~viable & (b.method == "viability"),
-            "shield_invalid_action": flags[_kernel.FLAG_INVALID].astype(bool),
+            "shield_intervened": r.intervened & active,
+            "shield_correction": r.correction,
+            "shield_viable": r.viable,
+            "shield_recovery": r.recovery,
+            "shield_invalid_action": r.invalid,
             "shield_penalty": penalty,
             "reward_task": np.asarray(rewards, dtype=np.float64),
         }
         if not self._lean:
             extra.update(
-                shield_acc_proposed=out[_kernel.OUT_PROPOSED],
-                shield_acc_applied=out[_kernel.OUT_APPLIED],
-                shield_lower=out[_kernel.OUT_LOWER],
-                shield_upper=out[_kernel.OUT_UPPER],
-                shield_active_lower=out[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
-                shield_active_upper=out[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
+                shield_acc_proposed=r.proposed,
+                shield_acc_applied=r.applied,
+                shield_lower=r.lower,
+                shield_upper=r.upper,
+                shield_active_lower=r.active_lower,
+                shield_active_upper=r.active_upper,
             )
         for key, v in extra.items():
             infos[key] = v

@@ -14,7 +14,9 @@ def in_process(args, capsys):
 
 
 def spy_make_env_fn(monkeypatch, key, default):
-    """Record ``key`` (else ``default``) of every ``make_env_fn`` call the run module makes.
+    """Record the shield setting ``key`` of every ``make_env_fn`` call the run module makes.
+
+    (``default`` stands in for calls without an `EnvSetting`.)
 
     Returns the list the values are appended to; the calls go through to the real factory.
     """
@@ -23,9 +25,9 @@ def spy_make_env_fn(monkeypatch, key, default):
     seen = []
     original = run_mod.make_env_fn
 
-    def spy(*args, **kwargs):
-        seen.append(kwargs.get(key, default))
-        return original(*args, **kwargs)
+    def spy(setting, **kwargs):
+        seen.append(getattr(getattr(setting, "settings", None), key, default))
+        return original(setting, **kwargs)
 
     monkeypatch.setattr(run_mod, "make_env_fn", spy)
     return seen

@@ -7,13 +7,13 @@ import sys
 import numpy as np
 import pytest
 from safe_joint_env.train.config import SHIELDS
-from safe_joint_env.train.run import make_env_fn
+from safe_joint_env.train.run import EnvSetting, make_env_fn
 
 
 @pytest.mark.parametrize("shield", ["endstops", "penalty", "lagrangian"])
 def test_baselines_are_shield_choices_and_build_unshielded_envs(shield):
     assert shield in SHIELDS
-    env = make_env_fn("SafeJoint/PlanarReach-v0", shield, "uniform", 1.0, "kinematic")()
+    env = make_env_fn(EnvSetting("SafeJoint/PlanarReach-v0", shield, "uniform", 1.0, "kinematic"))()
     env.reset(seed=0)
     names, e = [], env
     while hasattr(e, "env"):

@@ -269,11 +269,11 @@ def test_reproduce_subcommand_runs_reproduce_main(tmp_path, capsys, monkeypatch)
 
 
 def test_progress_bar_stops_at_100_percent():
-    from safe_joint_env.train.run import ProgressBar, make_env_fn
+    from safe_joint_env.train.run import EnvSetting, ProgressBar, make_env_fn
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    fn = make_env_fn("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic")
+    fn = make_env_fn(EnvSetting("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic"))
     model = PPO(
         "MlpPolicy", DummyVecEnv([fn, fn]), n_steps=64, batch_size=64, n_epochs=1, device="cpu"
     )
@@ -307,14 +307,14 @@ def test_ray_backend_on_a_local_instance(tmp_path):
 def test_sac_train_on_applied_action_stores_what_the_env_received(tmp_path):
     import numpy as np
     from safe_joint_env.train.config import ConfigError, RunConfig
-    from safe_joint_env.train.run import _applied_action_sac, make_env_fn
+    from safe_joint_env.train.run import EnvSetting, _applied_action_sac, make_env_fn
 
     with pytest.raises(ConfigError, match="train_on_applied needs an off-policy algo"):
         RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0", train_on_applied=True)
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     venv = DummyVecEnv(
-        [make_env_fn("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic")]
+        [make_env_fn(EnvSetting("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic"))]
     )
     from stable_baselines3.common.callbacks import BaseCallback
 

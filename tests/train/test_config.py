@@ -28,7 +28,7 @@ def test_resolved_merges_file_overrides_and_cli():
     cfg = RunConfig(
         algo="sac", env_id="SafeJoint/PandaReach-v0", timesteps=500, hyperparams={"batch_size": 64}
     )
-    r = cfg.resolved()
+    r = cfg.resolved().to_dict()
     assert (
         r["n_timesteps"] == 500
         and r["algo_kwargs"]["batch_size"] == 64
@@ -83,17 +83,17 @@ def test_env_kwargs_from_the_file_and_the_command_line(tmp_path):
         "SafeJoint/PlanarReach-v0: {env_kwargs: {action_mode: joint_velocity, "
         "success_threshold: 0.1}}\n",
     )
-    r = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0").resolved(f)
+    r = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0").resolved(f).to_dict()
     assert r["env_kwargs"] == {"action_mode": "joint_velocity", "success_threshold": 0.1}
     assert "env_kwargs" not in r["algo_kwargs"]
     cli = RunConfig(
         algo="ppo", env_id="SafeJoint/PlanarReach-v0", env_kwargs={"success_threshold": 0.2}
     )
-    assert cli.resolved(f)["env_kwargs"] == {
+    assert cli.resolved(f).to_dict()["env_kwargs"] == {
         "action_mode": "joint_velocity",
         "success_threshold": 0.2,
     }
-    other = RunConfig(algo="ppo", env_id="SafeJoint/PandaReach-v0").resolved(f)
+    other = RunConfig(algo="ppo", env_id="SafeJoint/PandaReach-v0").resolved(f).to_dict()
     assert other["env_kwargs"] == {}
 
 

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 import yaml
-from safe_joint_env.train.config import ConfigError, RunConfig
-from safe_joint_env.train.run import make_env_fn, train_run
+from safe_joint_env.train.config import ConfigError, RunConfig, shield_settings
+from safe_joint_env.train.run import EnvSetting, make_env_fn, train_run
 
 from safe_joint_env import JointLimitShield
 from tests.train._cli import in_process, spy_make_env_fn
@@ -27,8 +27,8 @@ def _shield(env):
 
 @pytest.mark.parametrize("shield", ["naive", "nominal", "robust"])
 def test_make_env_fn_gives_the_shields_the_penalty(shield):
-    env = make_env_fn(ENV, shield, "uniform", 1.0, "kinematic", projection="scale",
-                      intervention_penalty=0.2)()  # fmt: skip
+    settings = shield_settings("scale", 0.2)
+    env = make_env_fn(EnvSetting(ENV, shield, "uniform", 1.0, "kinematic", settings=settings))()
     sh = _shield(env)
     assert sh.intervention_penalty == 0.2
     env.reset(seed=0)
@@ -48,14 +48,15 @@ def test_make_env_fn_gives_the_shields_the_penalty(shield):
 
 @pytest.mark.parametrize("shield", ["none", "endstops", "penalty", "lagrangian"])
 def test_settings_without_a_shield_have_no_shield_to_charge(shield):
-    env = make_env_fn(ENV, shield, "uniform", 1.0, "kinematic", intervention_penalty=0.2)()
+    settings = shield_settings("clip", 0.2)
+    env = make_env_fn(EnvSetting(ENV, shield, "uniform", 1.0, "kinematic", settings=settings))()
     assert not any(isinstance(e, JointLimitShield) for e in _levels(env))
 
 
 @pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), "0.2", True, None])
 def test_a_bad_penalty_is_refused_with_its_value(bad):
     with pytest.raises(ConfigError, match="Expected shield_intervention_penalty to be"):
-        make_env_fn(ENV, "robust", "uniform", 1.0, "kinematic", intervention_penalty=bad)
+        shield_settings("clip", bad)
     cfg = RunConfig(algo="ppo", env_id=ENV, hyperparams={"shield_intervention_penalty": bad})
     with pytest.raises(ConfigError, match=r"shield_intervention_penalty to be .*, got"):
         cfg.resolved()
@@ -64,14 +65,14 @@ def test_a_bad_penalty_is_refused_with_its_value(bad):
 def test_the_yaml_and_the_overrides_set_the_penalty(tmp_path):
     f = tmp_path / "hp.yml"
     f.write_text(f"default: {{n_timesteps: 100}}\n{ENV}: {{shield_intervention_penalty: 0.2}}\n")
-    r = RunConfig(algo="ppo", env_id=ENV).resolved(f)
+    r = RunConfig(algo="ppo", env_id=ENV).resolved(f).to_dict()
     assert r["shield_intervention_penalty"] == 0.2
     assert "shield_intervention_penalty" not in r["algo_kwargs"]
-    assert RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0").resolved(f)[
+    assert RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0").resolved(f).to_dict()[
         "shield_intervention_penalty"
     ] == 0.0  # fmt: skip
     cli = RunConfig(algo="ppo", env_id=ENV, hyperparams={"shield_intervention_penalty": 1})
-    assert cli.resolved(f)["shield_intervention_penalty"] == 1.0
+    assert cli.resolved(f).to_dict()["shield_intervention_penalty"] == 1.0
 
 
 def test_a_run_trains_evaluates_and_records_its_penalty(tmp_path, capsys, monkeypatch):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from safe_joint_env.train.run import (
     SUCCESS_TARGET,
+    EnvSetting,
     SafetyCallback,
     StepInfo,
     eval_seed,
@@ -85,7 +86,9 @@ def test_step_info_deep_copy_is_deep():
 
 
 def test_the_training_stack_returns_step_infos():
-    env = make_env_fn("SafeJoint/PlanarReach-v0", "robust", "uniform", 1.0, "kinematic")()
+    env = make_env_fn(
+        EnvSetting("SafeJoint/PlanarReach-v0", "robust", "uniform", 1.0, "kinematic")
+    )()
     env.reset(seed=0)
     *_, info = env.step(np.zeros(3, dtype=np.float32))
     assert isinstance(info, StepInfo) and "shield_intervened" in info and "cost" in info
@@ -97,11 +100,8 @@ def test_evaluation_reports_success_at_any_step_and_the_final_step():
             return np.array([1.0], dtype=np.float32), None
 
     args = ("SafeJoint/SingleJoint-v0", "robust", "none", 1.0, "kinematic")
-    ev = evaluate_model(
-        Model(), args[0], shield=args[1], disturbance=args[2], alpha=args[3], dynamics=args[4],
-        episodes=30, seed=eval_seed(0),
-    )  # fmt: skip
-    env = make_env_fn(*args)()
+    ev = evaluate_model(Model(), EnvSetting(*args), episodes=30, seed=eval_seed(0))
+    env = make_env_fn(EnvSetting(*args))()
     final, anywhere = [], []
     for ep in range(30):
         env.reset(seed=eval_seed(0) + ep)

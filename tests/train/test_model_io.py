@@ -14,7 +14,7 @@ import pytest
 from safe_joint_env.train.cli import main
 from safe_joint_env.train.config import ConfigError
 from safe_joint_env.train.model_io import load_model, read_model_data, save_model
-from safe_joint_env.train.run import make_env_fn
+from safe_joint_env.train.run import EnvSetting, make_env_fn
 
 
 class _Payload:
@@ -45,7 +45,9 @@ def craft(src: pathlib.Path, dst: pathlib.Path, marker: pathlib.Path, key: str) 
 
 
 def env():
-    return make_env_fn("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic")()
+    return make_env_fn(
+        EnvSetting("SafeJoint/SingleJoint-v0", "robust", "uniform", 1.0, "kinematic")
+    )()
 
 
 def test_the_crafted_payload_runs_under_sb3s_own_loader(tiny_run, tmp_path):

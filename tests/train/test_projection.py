@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 import yaml
-from safe_joint_env.train.config import ConfigError, RunConfig
-from safe_joint_env.train.run import make_env_fn, train_run
+from safe_joint_env.train.config import ConfigError, RunConfig, shield_settings
+from safe_joint_env.train.run import EnvSetting, make_env_fn, train_run
 
 from safe_joint_env import JointLimitShield
 from tests.train._cli import in_process, spy_make_env_fn
@@ -23,8 +23,9 @@ def _shield(env):
 @pytest.mark.parametrize("projection", ["clip", "scale"])
 def test_make_env_fn_builds_the_shields_with_the_projection(shield, projection):
     env = make_env_fn(
-        "SafeJoint/PlanarReach-v0", shield, "uniform", 1.0, "kinematic", projection=projection
-    )()
+        EnvSetting("SafeJoint/PlanarReach-v0", shield, "uniform", 1.0, "kinematic",
+                   settings=shield_settings(projection, 0.0))
+    )()  # fmt: skip
     sh = _shield(env)
     assert sh.projection == projection and sh.info_mode == "lean"
     env.reset(seed=0)
@@ -41,11 +42,14 @@ def test_make_env_fn_builds_the_shields_with_the_projection(shield, projection):
 
 
 def test_default_projection_is_clip_and_a_bad_one_is_refused():
-    env = make_env_fn("SafeJoint/PlanarReach-v0", "robust", "uniform", 1.0, "kinematic")()
+    env = make_env_fn(
+        EnvSetting("SafeJoint/PlanarReach-v0", "robust", "uniform", 1.0, "kinematic")
+    )()
     assert _shield(env).projection == "clip"
-    with pytest.raises(ConfigError, match=r"Expected projection to be one of \['clip', 'scale'\]"):
-        make_env_fn("SafeJoint/PlanarReach-v0", "robust", "uniform", 1.0, "kinematic",
-                    projection="squash")  # fmt: skip
+    with pytest.raises(
+        ConfigError, match=r"shield_projection to be one of \['clip', 'scale'\], got 'squash'"
+    ):
+        shield_settings("squash", 0.0)
 
 
 def test_the_yaml_and_the_overrides_set_the_projection(tmp_path):
@@ -53,13 +57,13 @@ def test_the_yaml_and_the_overrides_set_the_projection(tmp_path):
     f.write_text(
         "default: {n_timesteps: 100}\nSafeJoint/PlanarReach-v0: {shield_projection: scale}\n"
     )
-    r = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0").resolved(f)
+    r = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0").resolved(f).to_dict()
     assert r["shield_projection"] == "scale" and "shield_projection" not in r["algo_kwargs"]
-    other = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0").resolved(f)
+    other = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0").resolved(f).to_dict()
     assert other["shield_projection"] == "clip"
     cli = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0",
                     hyperparams={"shield_projection": "clip"})  # fmt: skip
-    assert cli.resolved(f)["shield_projection"] == "clip"
+    assert cli.resolved(f).to_dict()["shield_projection"] == "clip"
     bad = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0",
                     hyperparams={"shield_projection": "tanh"})  # fmt: skip
     with pytest.raises(

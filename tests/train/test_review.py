@@ -124,7 +124,7 @@ def test_an_integral_float_count_is_accepted():
     """RL Zoo files write ``n_timesteps: !!float 1e5``."""
     cfg = RunConfig(algo="ppo", env_id="SafeJoint/SingleJoint-v0",
                     hyperparams={"n_timesteps": 1.0e5, "n_envs": 2.0})  # fmt: skip
-    r = cfg.resolved()
+    r = cfg.resolved().to_dict()
     assert (r["n_timesteps"], r["n_envs"]) == (100_000, 2)
     assert type(r["n_timesteps"]) is int
 

@@ -53,9 +53,10 @@ def test_the_policy_follows_the_observation_space_and_a_wrong_one_is_one_error_l
     goal = RunConfig(
         algo="sac", env_id="SafeJoint/PlanarReach-v0", env_kwargs={"observation": "goal"}
     )
-    assert goal.resolved()["policy"] == "MultiInputPolicy"
+    assert goal.resolved().to_dict()["policy"] == "MultiInputPolicy"
     assert (
-        RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0").resolved()["policy"] == "MlpPolicy"
+        RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0").resolved().to_dict()["policy"]
+        == "MlpPolicy"
     )
     err = _error(["train", "--env", "SafeJoint/SingleJoint-v0", "--timesteps", "64",
                   "--hyperparams", "policy=MultiInputPolicy", "--no-progress"], capsys)  # fmt: skip
@@ -69,7 +70,7 @@ def test_a_users_env_kwargs_win_over_file_defaults_that_do_not_apply():
     with pytest.warns(
         UserWarning, match="dropped the hyperparameter file's env_kwargs distance_scale"
     ):
-        r = cfg.resolved()
+        r = cfg.resolved().to_dict()
     assert r["env_kwargs"]["observation"] == "goal" and "distance_scale" not in r["env_kwargs"]
     assert r["env_kwargs"]["action_mode"] == "joint_velocity"  # the other defaults stay
     assert r["policy"] == "MultiInputPolicy"

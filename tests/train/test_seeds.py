@@ -12,7 +12,7 @@ from safe_joint_env.envs.reach import ReachEnv
 from safe_joint_env.train import seeds as S
 from safe_joint_env.train.compare import Sweep, collect, write_tables
 from safe_joint_env.train.config import PRESETS, ConfigError, RunConfig, check_seed_use
-from safe_joint_env.train.run import EVALUATIONS, evaluations, train_run
+from safe_joint_env.train.run import EVALUATIONS, EnvSetting, evaluations, train_run
 
 from ._cli import in_process
 
@@ -107,14 +107,18 @@ def test_the_cli_refuses_a_tuned_test_seed(command, capsys, tmp_path):
 
 
 def test_evaluations_turn_termination_off_for_hold_only():
-    cfg = RunConfig(algo="ppo", env_id="SafeJoint/PlanarReach-v0")
-    resolved = {"env_kwargs": {"terminate_on_success": True, "distance_scale": 0.1}}
-    ev = evaluations(cfg, resolved)
+    kwargs = {"terminate_on_success": True, "distance_scale": 0.1}
+    setting = EnvSetting("SafeJoint/PlanarReach-v0", env_kwargs=kwargs)
+    ev = evaluations(setting)
     assert tuple(ev) == EVALUATIONS
-    assert ev["eval"] == {}
-    assert ev["eval_hold"] == {"env_kwargs": {"terminate_on_success": False, "distance_scale": 0.1}}
-    assert ev["eval_adversarial"] == {"disturbance": "adversarial"}
-    assert resolved["env_kwargs"]["terminate_on_success"] is True  # not modified
+    assert ev["eval"] == setting
+    assert ev["eval_hold"] == setting.replace(
+        env_kwargs={"terminate_on_success": False, "distance_scale": 0.1}
+    )
+    assert ev["eval_adversarial"] == setting.replace(disturbance="adversarial")
+    assert setting.env_kwargs["terminate_on_success"] is True  # not modified
+    plain = EnvSetting("SafeJoint/PlanarReach-v0")  # no termination: hold is the same env
+    assert evaluations(plain)["eval_hold"] == plain
 
 
 @pytest.fixture

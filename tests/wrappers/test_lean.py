@@ -88,16 +88,15 @@ def test_the_action_passed_to_the_env_is_a_fresh_array_every_step():
 
 @pytest.mark.parametrize("projection", ["clip", "scale"])
 @pytest.mark.parametrize("env_id", ["SafeJoint/SingleJoint-v0", "SafeJoint/PandaReach-v0"])
-def test_the_shield_box_is_the_public_api_box_on_random_states(env_id, projection):
-    """The per-env fast path equals AccelerationBounds and the batched kernel, bit for bit.
+def test_the_shield_step_is_the_batched_projector_and_the_bounds(env_id, projection):
+    """The per-env shield, `Projector.step`, the batched `Projector` call and
+    `AccelerationBounds` agree bit for bit on random states, some outside the kernel.
 
     (A stale compiled copy of the kernel inside the shield would differ.)
     """
-    from safe_joint_env import _kernel
-    from safe_joint_env.wrappers._common import run_shield_kernel
-
-    sh = JointLimitShield(gym.make(env_id), w_max=0.5, projection=projection)
+    sh = JointLimitShield(gym.make(env_id), w_max=0.5, projection=projection, info="full")
     lim, b = sh.joint_limits, sh.bounds
+    proj = b.projector(half=1.0, scale=projection == "scale")  # the envs' Box(-1, 1)
     rng = np.random.default_rng(1)
     m, n = 4000, lim.n
     span = lim.q_max - lim.q_min
@@ -105,34 +104,48 @@ def test_the_shield_box_is_the_public_api_box_on_random_states(env_id, projectio
     dq = rng.uniform(-1.2 * lim.dq_max, 1.2 * lim.dq_max, (m, n))
     a = rng.uniform(-1.5, 1.5, (m, n))
     lo, hi = b(q, dq)
-    out, flags, _ = run_shield_kernel(
-        b, q, dq, a, sh._map.center, sh._map.half, projection == "scale", False
-    )
-    for i in range(m):
-        r = _kernel.shield_step(q[i], dq[i], a[i], sh._work, sh._method_flag)
-        o = sh._out_view.reshape(8, n)
-        np.testing.assert_array_equal(o[0], lo[i])
-        np.testing.assert_array_equal(o[1], hi[i])
-        np.testing.assert_array_equal(o, out[:, i])
-        assert r[0] == 0  # finite state and action
-        assert r[1] == flags[0, i] and r[2] == bool(flags[1, i]) and r[3] == bool(flags[2, i])
-        assert r[4] == (not r[3]) and r[5] == bool(flags[3, i])  # recovery: viability method
+    batch = proj(q, dq, a)
+    assert batch.unbraked == 0
+    np.testing.assert_array_equal(batch.lower, lo)
+    np.testing.assert_array_equal(batch.upper, hi)
+    sh.reset(seed=0)
+    base = sh.unwrapped
+    for i in range(0, m, 7 if n > 1 else 1):
+        r = proj.step(q[i], dq[i], a[i])
+        for field in ("applied", "proposed", "lower", "upper", "active_lower", "active_upper"):
+            np.testing.assert_array_equal(proj.last(field), getattr(batch, field)[i])
+        np.testing.assert_array_equal(r.action, batch.action[i])
+        assert r.correction == batch.correction[i] and r.intervened == batch.intervened[i]
+        assert r.viable == batch.viable[i] and r.recovery == batch.recovery[i] == (not r.viable)
+        assert not r.invalid and not batch.invalid[i]
+        if i % 49 == 0:  # the wrapper, from the same state
+            base.set_joint_state(q[i], dq[i])
+            applied, info = sh.shield(a[i])
+            np.testing.assert_array_equal(applied, r.action)
+            np.testing.assert_array_equal(info["shield_lower"], lo[i])
+            np.testing.assert_array_equal(info["shield_acc_applied"], batch.applied[i])
+            assert info["shield_correction"] == r.correction
 
 
 @pytest.mark.parametrize("copier", [copy.deepcopy, lambda s: pickle.loads(pickle.dumps(s))])
-def test_a_copied_shield_reads_its_own_kernel_output(copier) -> None:
-    """The out-row views are bound anew on copies: a copy must not return stale actions."""
+def test_a_copied_shield_returns_its_own_actions(copier) -> None:
+    """A copy has its own buffers: stepping one never changes what the other returns."""
     env = gym.make("SafeJoint/PlanarReach-v0").unwrapped
     sh = JointLimitShield(env, w_max=0.0, info="lean")
     sh.reset(seed=3)
     twin = copier(sh)
-    assert np.shares_memory(twin._act_view, twin._work)
-    assert not np.shares_memory(twin._act_view, sh._work)
     rng = np.random.default_rng(0)
     for _ in range(20):
         a = rng.uniform(-1, 1, env.action_space.shape)
         _, _, _, _, i1 = sh.step(a)
-        _, _, _, _, i2 = twin.step(a)
+        kept = i1["shield_action_applied"].copy()
+        twin.step(-a)  # the other copy's step must not write into sh's result
+        np.testing.assert_array_equal(i1["shield_action_applied"], kept)
+    twin2 = copier(sh)
+    for _ in range(20):
+        a = rng.uniform(-1, 1, env.action_space.shape)
+        _, _, _, _, i1 = sh.step(a)
+        _, _, _, _, i2 = twin2.step(a)
         np.testing.assert_array_equal(i1["shield_action_applied"], i2["shield_action_applied"])
 
 
