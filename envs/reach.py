@@ -225,7 +225,11 @@ class ReachEnv(MujocoEnv):
             fraction of their range (at most 0.8, which keeps them out of the bands).
         min_target_height: Lowest accepted target height (world z, m), or None.
         reject_self_collision: Redraw targets in self-collision.
-        terminate_on_success: End the episode at the first successful step.
+        terminate_on_success: End the episode at the first successful step (with
+            ``success_steps``, after that many successful steps in a row).
+        success_steps: Consecutive successful steps that end the episode when
+            ``terminate_on_success``: 1 ends it on arrival; more make the agent arrive
+            and stay (a hold), since passing through the target does not end it.
         success_threshold: Distance counted as success, m.
         effort_weight: Weight of the effort term.
         success_bonus: Reward added on success (dense reward).
@@ -269,6 +273,7 @@ class ReachEnv(MujocoEnv):
         min_target_height: float | None = None,
         reject_self_collision: bool = False,
         terminate_on_success: bool = False,
+        success_steps: int = 1,
         success_threshold: float = 0.05,
         effort_weight: float = 0.01,
         success_bonus: float = 1.0,
@@ -341,6 +346,14 @@ class ReachEnv(MujocoEnv):
         self.min_target_height = min_target_height
         self.reject_self_collision = bool(reject_self_collision)
         self.terminate_on_success = bool(terminate_on_success)
+        if (
+            isinstance(success_steps, bool)
+            or not isinstance(success_steps, (int, np.integer))
+            or success_steps < 1
+        ):
+            raise ValueError(f"Expected success_steps to be an integer >= 1, got {success_steps!r}")
+        self.success_steps = int(success_steps)
+        self._streak = 0
         self.target_delta = float(target_delta)
         if observation == "goal":
             self.compute_reward = self.goal_reward
@@ -590,6 +603,7 @@ class ReachEnv(MujocoEnv):
         self._target_q = q_t
         self._prev_action = np.zeros(lim.n)
         self._ever_success = False
+        self._streak = 0
         self._target = self.ee_position_at(q_t)
         self.data.mocap_pos[self._target_mocap] = self._target
         mid = 0.5 * (lo + hi)
@@ -836,6 +850,7 @@ class ReachEnv(MujocoEnv):
             r_ctrl = -self.effort_weight * float(u @ u)
         success = dist < self.success_threshold
         self._ever_success = self._ever_success or success
+        self._streak = self._streak + 1 if success else 0
         info.update(
             reward_dist=r_dist,
             reward_ctrl=r_ctrl,
@@ -846,7 +861,7 @@ class ReachEnv(MujocoEnv):
         )
         if self.render_mode == "human":
             self.render()
-        terminated = unstable or (self.terminate_on_success and success)
+        terminated = unstable or (self.terminate_on_success and self._streak >= self.success_steps)
         return obs, r_dist + r_succ + r_ctrl, terminated, False, info  # = goal_reward, bitwise
 
     def _step_kinematic(self, acc: NDArray[np.float64]) -> dict[str, Any]:

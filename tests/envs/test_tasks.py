@@ -153,6 +153,39 @@ def test_success_any_and_terminate_on_success():
     assert term and info["is_success"]
 
 
+@pytest.mark.parametrize("k", [1, 2, 5])
+def test_success_steps_end_the_episode_after_k_successes_in_a_row(k):
+    """A pass through the target does not end the episode; k successful steps in a row do."""
+    passing = make("SafeJoint/SingleJoint-v0", terminate_on_success=True, success_steps=2)
+    passing.reset(seed=0, options={"q0": [0.0], "dq0": [0.0], "target_q": [0.25]})
+    steps = [passing.step(np.array([0.2])) for _ in range(8)]  # one successful step only
+    assert [s[4]["is_success"] for s in steps] == [False] * 4 + [True] + [False] * 3
+    assert not any(s[2] for s in steps)
+    env = make("SafeJoint/SingleJoint-v0", terminate_on_success=True, success_steps=k)
+    for _ in range(2):  # the streak restarts at reset
+        env.reset(seed=0, options={"q0": [0.3], "dq0": [0.0], "target_q": [0.3]})
+        for step in range(1, k + 1):
+            _, _, term, _, info = env.step(np.zeros(1))  # at rest on the target
+            assert info["is_success"] and term == (step == k)
+    # a streak broken by leaving the target starts again
+    env.reset(seed=0, options={"q0": [0.3], "dq0": [0.0], "target_q": [0.3]})
+    if k > 1:
+        env.unwrapped.set_joint_state([0.3], [0.0])
+        env.step(np.zeros(1))
+        env.unwrapped.set_joint_state([1.0], [0.0])  # away: a failed step
+        _, _, term, _, info = env.step(np.zeros(1))
+        assert not info["is_success"] and not term
+        env.unwrapped.set_joint_state([0.3], [0.0])
+        terms = [env.step(np.zeros(1))[2] for _ in range(k)]
+        assert terms == [False] * (k - 1) + [True]
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
+def test_success_steps_must_be_a_positive_integer(bad):
+    with pytest.raises(ValueError, match=rf"success_steps to be an integer >= 1, got {bad!r}"):
+        make("SafeJoint/SingleJoint-v0", success_steps=bad)
+
+
 def test_task_argument_errors():
     with pytest.raises(
         ValueError, match=r"observation to be one of \('normalized', 'raw', 'goal'\)"

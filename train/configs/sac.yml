@@ -42,10 +42,19 @@ small: &small
 # / 0.90 / 0.90 with the bonus, 0.96 / 0.82 / 0.80 without (50 evaluation episodes
 # each). Not on PandaReach: seeds 0 / 1 at 100k steps gave 0.80 / 0.70 with it, 0.78 /
 # 0.88 without.
+#
+# distance_scale 0.1 (the target - ee observation in units of 10 cm, as in ppo.yml and for
+# PandaReach below): in metres, seed 11 (of the seeding before the test-seed protocol)
+# reached 0.64 (0.72 on 300 fresh episodes, 0 violations): 69 of its 85 failures stopped
+# 6-20 cm short at low speed, no joint near a limit, the shield idle (the same without a
+# shield: 0.59), where the critic rated staying as high as moving toward the target (an
+# input of 0.1 among inputs of order 1). In units of 10 cm: seeds 11 / 12 / 13 reach
+# 0.99 / 1.00 / 0.97 on 300 episodes (0.72 / 0.92 / - in metres), 80 % training success
+# after 19k-20k steps instead of 28k-34k (docs/tasks.md, "A weak seed").
 SafeJoint/PlanarReach-v0:
   <<: *small
   n_timesteps: 60000
-  env_kwargs: {terminate_on_success: true, success_bonus: 5.0}
+  env_kwargs: {terminate_on_success: true, success_bonus: 5.0, distance_scale: 0.1}
 
 # PandaReach with joint-velocity targets (as in ppo.yml) and the target - ee observation
 # in units of 10 cm (distance_scale 0.1; in metres a 5 cm miss is an input of 0.05, and
