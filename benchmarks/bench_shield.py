@@ -5,7 +5,11 @@
    (``--reps`` rounds, each variant timed in every round, the order rotating); the
    overhead is the median over rounds of (shielded - bare) of the same round, in us and
    as a fraction of the bare kinematic step (targets: lean <= 3 us and <= 15 %).
-2. A SyncVectorEnv of 64 PandaReach envs, bare and with VectorJointLimitShield, per sub-env.
+2. A SyncVectorEnv of 64 PandaReach envs, bare and with VectorJointLimitShield, per sub-env;
+   and the two vector adapters at 16 PlanarReach sub-envs (Gymnasium's SyncVectorEnv with
+   VectorJointLimitShield, SB3's DummyVecEnv with VecJointLimitShield), bare and shielded,
+   interleaved (target: <= 0.5 us per sub-env on top of the bare step); PPO's throughput
+   through the SB3 adapter against the bare DummyVecEnv (target >= 0.99).
 3. Training throughput (PPO, PlanarReach, 4 envs, uniform disturbance at
    max_disturbance): the training pipeline's env stack
    (``safe_joint_env.train.run.make_env_fn``: the robust shield with ``info="lean"``)
@@ -110,6 +114,64 @@ def vector(reps: int, n_envs: int = 64) -> dict[str, np.ndarray]:
         for _ in range(20):
             fns[name]()
     return {k: v / n_envs for k, v in interleaved(fns, reps, inner=20).items()}
+
+
+ADAPTER_ENVS = 16
+
+
+def adapter_vecs(kind: str, shielded: bool, n_envs: int = ADAPTER_ENVS):  # type: ignore[no-untyped-def]
+    """PlanarReach x ``n_envs``, bare or under its shield adapter (lean info, robust).
+
+    ``kind="gym"``: a Gymnasium SyncVectorEnv; ``"sb3"``: SB3's DummyVecEnv.
+    """
+    u = gym.make(TRAIN_ENV).unwrapped
+    w = max_disturbance(u.joint_limits, u.dt)
+    if kind == "gym":
+        vec = gym.make_vec(TRAIN_ENV, num_envs=n_envs, vectorization_mode="sync")
+        return VectorJointLimitShield(vec, w_max=w, info="lean") if shielded else vec
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from safe_joint_env.wrappers.sb3 import VecJointLimitShield
+
+    vec = DummyVecEnv([lambda: gym.make(TRAIN_ENV)] * n_envs)
+    return VecJointLimitShield(vec, w_max=w) if shielded else vec
+
+
+def adapters(reps: int, n_envs: int = ADAPTER_ENVS) -> dict[str, np.ndarray]:
+    """Per sub-env CPU us of a vector step: both adapters, bare and shielded, interleaved."""
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (50, n_envs, 3)).astype(np.float32)
+    fns = {}
+    for kind in ("gym", "sb3"):
+        for shielded in (False, True):
+            vec = adapter_vecs(kind, shielded, n_envs)
+            if kind == "gym":
+                vec.reset(seed=0)
+            else:
+                vec.seed(0)
+                vec.reset()
+            fns[f"{kind}_{'shield' if shielded else 'bare'}"] = stepper(vec, acts, lambda: None)
+            for _ in range(50):
+                fns[f"{kind}_{'shield' if shielded else 'bare'}"]()
+    return {k: v / n_envs for k, v in interleaved(fns, reps, inner=50).items()}
+
+
+def sb3_train_steps_per_second(shielded: bool, steps: int, seed: int) -> float:
+    """One PPO run on PlanarReach x 16 through SB3's DummyVecEnv: env steps per CPU-second.
+
+    With or without the `VecJointLimitShield` adapter.
+    """
+    from stable_baselines3 import PPO
+
+    venv = adapter_vecs("sb3", shielded)
+    venv.seed(seed)
+    model = PPO("MlpPolicy", venv, n_steps=128, batch_size=256, n_epochs=10, seed=seed,
+                device="cpu", verbose=0)  # fmt: skip
+    t0 = time.process_time_ns()
+    model.learn(steps)
+    cpu = time.process_time_ns() - t0
+    venv.close()
+    return model.num_timesteps / cpu * 1e9
 
 
 def training_venv(shield: str):  # type: ignore[no-untyped-def]
@@ -277,8 +339,16 @@ def main() -> None:
     for k in ("full", "lean"):
         print(f"| SyncVectorEnv x 64 per sub-env, info={k!r} | {vmed['bare']:.1f} us | "
               f"{vmed[k]:.1f} us | {vover[k]:.2f} us | {vover[k] / vmed['bare']:.1%} |")  # fmt: skip
+    ta = adapters(max(7, args.reps // 3))
+    amed = {k: float(np.median(v)) for k, v in ta.items()}
+    for kind, label in (("gym", "Gymnasium SyncVectorEnv"), ("sb3", "SB3 DummyVecEnv")):
+        extra = float(np.median(ta[f"{kind}_shield"] - ta[f"{kind}_bare"]))
+        print(f"| {label} x {ADAPTER_ENVS} ({TRAIN_ENV}) per sub-env, lean | "
+              f"{amed[kind + '_bare']:.1f} us | {amed[kind + '_shield']:.1f} us | {extra:.2f} us | "
+              f"{extra / amed[kind + '_bare']:.1%} |")  # fmt: skip
     print()
-    print("targets: lean <= 3 us and <= 15 % of the kinematic step; vector <= 2 us per sub-env")
+    print("targets: lean <= 3 us and <= 15 % of the kinematic step; vector <= 2 us per sub-env;"
+          f" the adapters at {ADAPTER_ENVS} sub-envs <= 0.5 us per sub-env")  # fmt: skip
     f64, f32 = first_steps()
     print()
     print(f"first shielded step of a fresh process ({TRAIN_ENV}, lean, disk cache warm): "
@@ -346,6 +416,29 @@ def main() -> None:
         print()
         print(f"PPO with no shield: {per_step:.0f} us per env step, so the stack's extra cost "
               f"gives robust / none = {per_step / (per_step + extra):.3f}")  # fmt: skip
+
+    if args.train_steps > 0:
+        res3: dict[bool, list[float]] = {False: [], True: []}
+        for k in (False, True):  # warm-up, not counted
+            sb3_train_steps_per_second(k, args.train_steps, seed=10**6)
+        for r in range(args.repeats):
+            for k in (False, True) if r % 2 == 0 else (True, False):
+                res3[k].append(sb3_train_steps_per_second(k, args.train_steps, seed=r))
+        m3 = {k: float(np.median(v)) for k, v in res3.items()}
+        paired3 = float(np.median(np.asarray(res3[True]) / np.asarray(res3[False])))
+        print()
+        print(f"# PPO through the SB3 adapter ({TRAIN_ENV} x {ADAPTER_ENVS}, DummyVecEnv, "
+              f"{args.train_steps} steps x {args.repeats}, interleaved, medians)")  # fmt: skip
+        print()
+        print("| VecEnv | env steps per CPU-second | ratio |")
+        print("|---|---|---|")
+        print(f"| bare | {m3[False]:.0f} | 1.000 |")
+        print(
+            f"| VecJointLimitShield (robust, lean) | {m3[True]:.0f} | {m3[True] / m3[False]:.3f} |"
+        )
+        print()
+        print(f"ratio shielded / bare: {m3[True] / m3[False]:.3f} (target >= 0.99); median of "
+              f"the rounds' ratios: {paired3:.3f}")  # fmt: skip
 
     names, lt = layers(max(7, args.reps // 3))
     print()

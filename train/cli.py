@@ -57,7 +57,7 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
         return "".join(indent + line for line in text.splitlines(keepends=True))
 
 
-class _StoreOnce(argparse._StoreAction):
+class _StoreOnce(argparse.Action):
     """``store``, but an option given twice is an error (not silently the last one)."""
 
     def __call__(self, parser, namespace, values, option_string=None):  # type: ignore[no-untyped-def]
@@ -65,7 +65,7 @@ class _StoreOnce(argparse._StoreAction):
         if self.dest in seen:
             raise argparse.ArgumentError(self, "given more than once")
         namespace._given = seen | {self.dest}
-        super().__call__(parser, namespace, values, option_string)
+        setattr(namespace, self.dest, values)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -246,20 +246,10 @@ def _local_pool(todo, workers, hyperparams_file, command, results, bar, worker=_
     return lost
 
 
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
 def _progress(total: int, enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="runs", unit="run")
+    return tqdm(total=total, desc="runs", unit="run", disable=not enabled)
 
 
 # ----------------------------------------------------------------- results

@@ -67,10 +67,11 @@ _IMMUTABLE_EXACT = frozenset({bool, int, float, str, bytes, type(None), np.bool_
 class StepInfo(dict):  # type: ignore[type-arg]
     """A step's ``info`` dict whose deep copy is quick: arrays copied, scalars shared.
 
-    SB3's ``DummyVecEnv`` deep-copies every sub-env's ``info`` on every step; with the
-    shield's and the monitor's keys that generic ``copy.deepcopy`` costs tens of us per
-    step. The copy is still a deep one: ndarrays are copied, immutable scalars kept,
-    anything else goes through ``copy.deepcopy``.
+    SB3's ``DummyVecEnv`` deep-copies every sub-env's ``info`` on every step (no option
+    turns it off); with the shield's and the monitor's keys that generic
+    ``copy.deepcopy`` costs tens of us per step (``benchmarks/bench_shield.py`` measures
+    the training stack with it). The copy is still a deep one: ndarrays are copied,
+    immutable scalars kept, anything else goes through ``copy.deepcopy``.
     """
 
     def __deepcopy__(self, memo: dict[int, Any]) -> StepInfo:

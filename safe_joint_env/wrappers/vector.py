@@ -306,16 +306,42 @@ def _refuse_vector_action_wrappers(env: VectorEnv, who: str) -> None:
         e = e.env
 
 
-def _try_get_attr(env: VectorEnv, name: str) -> tuple[Any, ...] | None:
+class SubEnvs:
+    """The sub-envs of a Gymnasium ``VectorEnv`` or an SB3 ``VecEnv``, as the adapters see them.
+
+    ``local``: the sub-env objects when they live in this process (``SyncVectorEnv``,
+    SB3's ``DummyVecEnv``), else None; `call` and `get_attr` reach every sub-env (its
+    outermost wrapper; ``get_attr`` with ``get_wrapper_attr`` semantics).
+    """
+
+    def __init__(self, env: Any) -> None:
+        self.num_envs = int(env.num_envs)
+        if isinstance(env, VectorEnv):
+            base = env.unwrapped  # vector wrappers do not forward get_attr or call
+            self.local = list(base.envs) if isinstance(base, SyncVectorEnv) else None
+            self.call: Callable[..., list[Any]] = lambda name, *a: list(base.call(name, *a))
+            self.get_attr: Callable[[str], list[Any]] = lambda name: list(base.get_attr(name))
+            self.spec = getattr(base, "spec", None)
+            return
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        base = env.unwrapped  # the innermost SB3 VecEnv
+        self.local = list(base.envs) if isinstance(base, DummyVecEnv) else None
+        self.call = lambda name, *a: list(base.env_method(name, *a))
+        self.get_attr = lambda name: list(base.get_attr(name))
+        self.spec = None
+
+
+def _try_get_attr(subs: SubEnvs, name: str) -> tuple[Any, ...] | None:
     """``get_attr(name)`` of every sub-env, or None when some sub-env lacks it.
 
     Asks ``has_wrapper_attr`` first: an AttributeError in an AsyncVectorEnv worker
     would close the vector env.
     """
     try:
-        if not all(env.call("has_wrapper_attr", name)):
+        if not all(subs.call("has_wrapper_attr", name)):
             return None
-        return tuple(env.get_attr(name))
+        return tuple(subs.get_attr(name))
     except (AttributeError, TypeError):
         return None
 
@@ -332,16 +358,19 @@ def _resolve_vector(
     require_dt: bool = True,
     check_actions: bool = True,
 ) -> tuple[JointLimits, float, NDArray[np.float64]]:
-    """Limits, dt and the env's action scale (rad/s^2) shared by every sub-env."""
-    if check_actions:
+    """Limits, dt and the env's action scale (rad/s^2) shared by every sub-env.
+
+    ``env`` is a Gymnasium ``VectorEnv`` or an SB3 ``VecEnv`` (`SubEnvs`).
+    """
+    if check_actions and isinstance(env, VectorEnv):
         _refuse_vector_action_wrappers(env, who)
-    env = env.unwrapped  # vector wrappers do not forward get_attr
+    subs = SubEnvs(env)
     if limits is not None and not isinstance(limits, JointLimits):
         raise TypeError(f"Expected limits to be a JointLimits, got {type(limits).__name__}")
-    if isinstance(env, SyncVectorEnv):
+    if subs.local is not None:
         dummy = (lambda e: (None, None)) if state_fn is not None else None
         found = []
-        for sub in env.envs:
+        for sub in subs.local:
             refuse_unknown_actions(sub, who, opt_in)
             found.append(
                 resolve_joint_access(
@@ -363,16 +392,16 @@ def _resolve_vector(
             raise ValueError(f"{who}: sub-envs' dt differ ({[x.dt for x in found]}): pass dt=")
         return first.limits, first.dt, first.acc_scale
     # Other vector envs (e.g. AsyncVectorEnv): ask the sub-envs (get_wrapper_attr semantics).
-    own = _try_get_attr(env, "joint_limits")
+    own = _try_get_attr(subs, "joint_limits")
     has_contract = own is not None and all(isinstance(x, JointLimits) for x in own)
     if has_contract and any(x != own[0] for x in own):  # type: ignore[index]
         raise ValueError(f"{who}: sub-envs have different joint_limits")
     if not has_contract:
-        models = _try_get_attr(env, "model")
+        models = _try_get_attr(subs, "model")
         model = models[0] if models else None
         if model is not None and type(model).__name__ == "MjModel":
             if not opt_in:
-                spec = getattr(env, "spec", None)
+                spec = subs.spec
                 name = f"the sub-envs ({spec.id})" if spec is not None else "the sub-envs"
                 raise unknown_actions_error(who, name, model)
             if limits is None:
@@ -384,7 +413,7 @@ def _resolve_vector(
     elif has_contract:
         check_not_looser(limits, own[0], who)  # type: ignore[index]
     check_dt_type(dt, who)
-    dts = _try_get_attr(env, "dt")
+    dts = _try_get_attr(subs, "dt")
     own_dt = None
     if dts and all(x is not None for x in dts):
         if any(x != dts[0] for x in dts):
@@ -406,20 +435,23 @@ def _resolve_vector(
 def make_vector_reader(
     env: VectorEnv, n: int, state_fn: VectorStateFn | None, limits: JointLimits | None = None
 ) -> Callable[[], tuple[Any, Any]]:
-    """How to read every sub-env's (q, dq) as (num_envs, n) arrays."""
+    """How to read every sub-env's (q, dq) as (num_envs, n) arrays.
+
+    ``env`` is a Gymnasium ``VectorEnv`` or an SB3 ``VecEnv`` (`SubEnvs`).
+    """
     if state_fn is not None:
         return lambda: state_fn(env)
-    env = env.unwrapped  # vector wrappers do not forward call
-    if not isinstance(env, SyncVectorEnv):
+    subs = SubEnvs(env)
+    if subs.local is None:
 
         def read_call() -> tuple[NDArray, NDArray]:
-            states = env.call("joint_state")
+            states = subs.call("joint_state")
             return np.stack([s[0] for s in states]), np.stack([s[1] for s in states])
 
         return read_call
-    q_buf = np.empty((env.num_envs, n))
-    dq_buf = np.empty((env.num_envs, n))
-    holders = [find_contract(e) for e in env.envs]
+    q_buf = np.empty((subs.num_envs, n))
+    dq_buf = np.empty((subs.num_envs, n))
+    holders = [find_contract(e) for e in subs.local]
     views_fn = [getattr(h, "joint_state_views", None) for h in holders]
     views = [f() if callable(f) else None for f in views_fn]
     if all(v is not None for v in views):
@@ -447,7 +479,7 @@ def make_vector_reader(
                 require_dt=False,
                 check_actions=False,
             ).state
-            for e in env.envs
+            for e in subs.local
         ]
 
     def read_copies() -> tuple[NDArray, NDArray]:
