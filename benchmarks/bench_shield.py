@@ -254,7 +254,7 @@ def layers(reps: int, episode: int = 100) -> tuple[list[str], dict[str, np.ndarr
     """
     from safe_joint_env.train.run import make_env_fn
 
-    from safe_joint_env.wrappers._common import stack
+    from safe_joint_env.wrappers._contract import stack
 
     env = make_env_fn(_training_setting("robust"))()
     levels = stack(env)[::-1]  # base env first

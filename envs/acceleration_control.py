@@ -33,14 +33,16 @@ from safe_joint_env.envs.reach import ModelError, torque_mode_w_max
 
 from safe_joint_env.bounds import AccelerationBounds, max_disturbance
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import check_real
+from safe_joint_env.wrappers._action_map import check_real
+from safe_joint_env.wrappers._contract import action_wrapper_between, stack
+from safe_joint_env.wrappers._mujoco import hinge_slide_kinds, joint_name
 
 __all__ = ["AccelerationControl", "Calibration", "ControlMode", "calibrate", "calibrate_w_max"]
 
 ControlMode = Literal["substep", "hold"]
 CONTROL_MODES: tuple[str, ...] = ("substep", "hold")
 
-_HINGE_SLIDE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+_HINGE_SLIDE = hinge_slide_kinds()
 #: Integrators whose position update is not exact for a constant acceleration (Euler
 #: family: ``q+ = q + h dq+``); RK4 integrates a constant acceleration exactly.
 _RK4 = int(mujoco.mjtIntegrator.mjINT_RK4)
@@ -97,24 +99,18 @@ def _refuse_action_wrappers(env: gym.Env) -> None:
     Raises:
         TypeError: a ``gym.ActionWrapper`` between ``env`` and its MuJoCo env (named).
     """
-    e: Any = env
-    while isinstance(e, gym.Wrapper):
-        if isinstance(e, gym.ActionWrapper):
-            raise TypeError(
-                f"AccelerationControl: {type(e).__name__} sits between AccelerationControl and "
-                "the MuJoCo env and would transform the actuator controls computed by inverse "
-                f"dynamics (the realised acceleration would not be the command). Put "
-                f"{type(e).__name__} outside AccelerationControl, or leave it out"
-            )
-        e = e.env
+    e = action_wrapper_between(stack(env), wrapper_type=gym.ActionWrapper)
+    if e is not None:
+        raise TypeError(
+            f"AccelerationControl: {type(e).__name__} sits between AccelerationControl and "
+            "the MuJoCo env and would transform the actuator controls computed by inverse "
+            f"dynamics (the realised acceleration would not be the command). Put "
+            f"{type(e).__name__} outside AccelerationControl, or leave it out"
+        )
 
 
 def _actuator_name(m: mujoco.MjModel, a: int) -> str:
     return m.actuator(a).name or f"#{a}"
-
-
-def _joint_name(m: mujoco.MjModel, j: int) -> str:
-    return m.joint(j).name or f"joint{j}"
 
 
 def _resolve_actuation(m: mujoco.MjModel, joints: Sequence[str] | None) -> _Actuation:
@@ -154,7 +150,7 @@ def _resolve_actuation(m: mujoco.MjModel, joints: Sequence[str] | None) -> _Actu
         if isinstance(joints, str):
             raise TypeError(f"Expected joints to be a sequence of joint names, got {joints!r}")
         jnt = []
-        names = [_joint_name(m, j) for j in range(m.njnt)]
+        names = [joint_name(m, j) for j in range(m.njnt)]
         for nm in joints:
             if not isinstance(nm, str):
                 raise TypeError(f"Expected joints to hold joint names (str), got {nm!r}")
@@ -172,13 +168,13 @@ def _resolve_actuation(m: mujoco.MjModel, joints: Sequence[str] | None) -> _Actu
         if len(found) != 1:
             what = "no actuator drives it" if not found else f"{len(found)} actuators drive it"
             raise ValueError(
-                f"Expected one force actuator on joint {_joint_name(m, j)!r}, but {what}"
+                f"Expected one force actuator on joint {joint_name(m, j)!r}, but {what}"
             )
         a = found[0]
         problem = _actuator_problem(m, a)
         if problem is not None:
             raise ValueError(
-                f"Actuator {_actuator_name(m, a)!r} on joint {_joint_name(m, j)!r} cannot be "
+                f"Actuator {_actuator_name(m, a)!r} on joint {joint_name(m, j)!r} cannot be "
                 f"inverted by AccelerationControl: {problem}"
             )
         acts.append(a)
@@ -192,7 +188,7 @@ def _resolve_actuation(m: mujoco.MjModel, joints: Sequence[str] | None) -> _Actu
     bias[affine] = m.actuator_biasprm[act_a[affine], :3]
     inf = np.inf
     return _Actuation(
-        names=tuple(_joint_name(m, j) for j in jnt),
+        names=tuple(joint_name(m, j) for j in jnt),
         jnt=jnt_a,
         qadr=m.jnt_qposadr[jnt_a].astype(np.intp),
         dadr=m.jnt_dofadr[jnt_a].astype(np.intp),

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from stable_baselines3.common.callbacks import BaseCallback
 
-from safe_joint_env.wrappers._common import GoalEnvForwarding
+from safe_joint_env.wrappers._contract import GoalEnvForwarding
 
 __all__ = [
     "BASELINES",

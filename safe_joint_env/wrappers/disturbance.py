@@ -11,12 +11,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env.errors import DisturbanceError
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import (
-    ActionMap,
+from safe_joint_env.wrappers._action_map import ActionMap, check_real, env_action_maps
+from safe_joint_env.wrappers._contract import (
     PassesContractThrough,
     StateFn,
-    check_real,
-    env_action_maps,
     refuse_unknown_actions,
     resolve_joint_access,
     stack,

@@ -12,12 +12,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env import _kernel
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import (
-    PassesContractThrough,
-    StateFn,
-    measurement,
-    resolve_joint_access,
-)
+from safe_joint_env.wrappers._budget import measurement
+from safe_joint_env.wrappers._contract import PassesContractThrough, StateFn, resolve_joint_access
 
 __all__ = ["EPISODE_KEYS", "EXCESS_KINDS", "VIOLATION_KINDS", "JointLimitMonitor", "step_excess"]
 
@@ -83,7 +79,7 @@ def _check_no_monitor_below(env: gym.Env) -> None:
     EPISODE_KEYS))`` puts SB3's Monitor *inside* this one, where the keys never appear (SB3
     then fails at the episode's end with a bare ``KeyError``).
     """
-    from safe_joint_env.wrappers._common import stack
+    from safe_joint_env.wrappers._contract import stack
 
     for level in stack(env):
         keys = getattr(level, "info_keywords", None)

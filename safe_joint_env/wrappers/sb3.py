@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper  # noqa: E402
 
 from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method  # noqa: E402
 from safe_joint_env.limits import JointLimits  # noqa: E402
-from safe_joint_env.wrappers._common import ActionMap, check_real  # noqa: E402
+from safe_joint_env.wrappers._action_map import ActionMap, check_real  # noqa: E402
 from safe_joint_env.wrappers.settings import (  # noqa: E402
     InfoMode,
     InvalidActionMode,

@@ -17,15 +17,15 @@ from safe_joint_env.bounds import (
     ShieldStep,
 )
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import (
-    ActionMap,
-    PassesContractThrough,
-    StateFn,
-    check_real,
+from safe_joint_env.wrappers._action_map import ActionMap, check_real, env_action_maps
+from safe_joint_env.wrappers._budget import (
     disturbance_over_budget,
-    env_action_maps,
     find_disturbance_bound,
     measurement,
+)
+from safe_joint_env.wrappers._contract import (
+    PassesContractThrough,
+    StateFn,
     refuse_unknown_actions,
     resolve_joint_access,
 )

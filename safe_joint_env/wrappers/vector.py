@@ -15,18 +15,18 @@ from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.wrappers._common import (
-    ActionMap,
+from safe_joint_env.wrappers._action_map import ActionMap, check_real
+from safe_joint_env.wrappers._budget import disturbance_over_budget
+from safe_joint_env.wrappers._contract import (
+    action_wrapper_between,
     check_dt_type,
     check_not_looser,
-    check_real,
-    disturbance_over_budget,
     find_contract,
-    limits_from_model,
     refuse_unknown_actions,
     resolve_joint_access,
-    unknown_actions_error,
+    vector_levels,
 )
+from safe_joint_env.wrappers._mujoco import limits_from_model, unknown_actions_error
 from safe_joint_env.wrappers.monitor import EPISODE_KEYS, EXCESS_KINDS, VIOLATION_KINDS, step_excess
 from safe_joint_env.wrappers.settings import (
     InfoMode,
@@ -294,16 +294,16 @@ def _refuse_vector_action_wrappers(env: VectorEnv, who: str) -> None:
     """
     from gymnasium.wrappers.vector import RescaleAction
 
-    e: Any = env
-    while isinstance(e, VectorWrapper):
-        if isinstance(e, VectorActionWrapper) and type(e) is not RescaleAction:
-            raise TypeError(
-                f"{who}: {type(e).__name__} sits between the {who} and the vector env and "
-                "changes the actions on their way down, so the sub-envs would apply other "
-                f"accelerations than the ones the {who} computed. Put {type(e).__name__} "
-                f"outside (wrap the {who} with it); only RescaleAction may sit in between"
-            )
-        e = e.env
+    e = action_wrapper_between(
+        vector_levels(env), wrapper_type=VectorActionWrapper, allowed=(RescaleAction,)
+    )
+    if e is not None:
+        raise TypeError(
+            f"{who}: {type(e).__name__} sits between the {who} and the vector env and "
+            "changes the actions on their way down, so the sub-envs would apply other "
+            f"accelerations than the ones the {who} computed. Put {type(e).__name__} "
+            f"outside (wrap the {who} with it); only RescaleAction may sit in between"
+        )
 
 
 class SubEnvs:

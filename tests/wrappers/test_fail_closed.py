@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from safe_joint_env import JointLimitMonitor, JointLimits, JointLimitShield, max_disturbance
-from safe_joint_env.wrappers._common import disturbance_over_budget
+from safe_joint_env.wrappers._budget import disturbance_over_budget
 from tests.wrappers.stubs import AccelerationControlStub, RecordingIntegratorEnv
 
 LIM = JointLimits(q_min=[-1.0, -2.0], q_max=[1.0, 2.0], dq_max=[2.0, 3.0], ddq_max=[10.0, 8.0])

@@ -280,7 +280,7 @@ def test_explicit_limits_with_unlimited_joints_compare_without_warnings():
     import warnings
 
     from safe_joint_env import JointLimits
-    from safe_joint_env.wrappers._common import check_not_looser
+    from safe_joint_env.wrappers._contract import check_not_looser
 
     own = JointLimits([-np.inf, -1.0], [np.inf, 1.0], 2.0, 10.0)
     with warnings.catch_warnings():
