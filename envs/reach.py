@@ -1005,6 +1005,9 @@ class ReachEnv(MujocoEnv):
     ) -> None:  # fmt: skip
         """The substep loop of `_step_torque` in Python (the compiled loop's reference).
 
+        Kept as the fallback where the compiled loop cannot run (no numba, or a MuJoCo
+        build without ``MjModel._address``); tests/envs/test_envs.py checks the two agree.
+
         Updates the extremes in place like ``envs._substeps``: position range, peak
         speed and the largest realised-minus-commanded acceleration (Euler: the velocity
         increment over the substep divided by its length).

@@ -396,7 +396,13 @@ COMPILED = _numba is not None
 
 
 def _pure(fn, **bindings):
-    """A copy of ``fn`` whose globals resolve the helpers to the given versions."""
+    """A copy of ``fn`` whose globals resolve the helpers to the given versions.
+
+    Why a second binding of one source: `Tiered` serves a loop's first calls in plain
+    Python while numba compiles the same source against its njit helpers
+    (results/benchmarks/bench_coldstart.md: 16.6 s to the first ``acc_bounds`` before,
+    under 5 ms after); the two are bitwise equal (tests/core/test_tiered.py).
+    """
     return types.FunctionType(fn.__code__, {**globals(), **bindings}, fn.__name__)
 
 

@@ -8,8 +8,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safe_joint_env.wrappers._contract import stack
+from safe_joint_env.wrappers.keys import ACC_ERROR_MAX, DISTURBANCE_OVER_BUDGET, DISTURBANCE_W
 
-__all__ = ["disturbance_over_budget", "find_disturbance_bound", "measurement"]
+__all__ = [DISTURBANCE_OVER_BUDGET, "find_disturbance_bound", "measurement"]
 
 
 def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -> bool | None:
@@ -29,18 +30,18 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
         ValueError: a key holds something other than numbers, or a shape that does not
             broadcast to the budget's (both named).
     """
-    w = info.get("disturbance_w")
-    e = info.get("acc_error_max")
+    w = info.get(DISTURBANCE_W)
+    e = info.get(ACC_ERROR_MAX)
     if w is None and e is None:
         return None
     r = np.zeros(np.shape(budget))
     bad = False
-    for key, value in (("disturbance_w", w), ("acc_error_max", e)):
+    for key, value in ((DISTURBANCE_W, w), (ACC_ERROR_MAX, e)):
         if value is None:
             continue
         a = measurement(info, key, np.shape(budget))
-        bad = bad or not np.isfinite(a).all() or (key == "acc_error_max" and bool((a < 0).any()))
-        r = r + (np.abs(a) if key == "disturbance_w" else a)
+        bad = bad or not np.isfinite(a).all() or (key == ACC_ERROR_MAX and bool((a < 0).any()))
+        r = r + (np.abs(a) if key == DISTURBANCE_W else a)
     return bool(bad or np.any(r > budget))
 
 

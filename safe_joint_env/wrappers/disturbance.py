@@ -19,6 +19,7 @@ from safe_joint_env.wrappers._contract import (
     resolve_joint_access,
     stack,
 )
+from safe_joint_env.wrappers.keys import DISTURBANCE_W
 
 __all__ = ["DISTURBANCE_KINDS", "AccelerationDisturbance", "DisturbanceFn", "pd_noise_to_w_max"]
 
@@ -97,7 +98,7 @@ class AccelerationDisturbance(gym.Wrapper, gym.utils.RecordConstructorArgs, Pass
 
     The random draws use the wrapper's own generator ``self.rng``, seeded by
     ``reset(seed=...)`` (so the env's own randomness is the same with or without
-    the disturbance). ``info["disturbance_w"]`` holds the ``w`` (rad/s^2) of the step
+    the disturbance). ``info[DISTURBANCE_W]`` holds the ``w`` (rad/s^2) of the step
     (with several disturbances stacked: their sum, the total that reached the env).
     It must sit inside the shield (a ``ValueError`` otherwise).
 
@@ -232,9 +233,9 @@ class AccelerationDisturbance(gym.Wrapper, gym.utils.RecordConstructorArgs, Pass
         w = self.disturbance(acc)
         disturbed = amap.to_action_checked(acc + w) if amap.custom else amap.to_action(acc + w)
         obs, reward, terminated, truncated, info = self.env.step(disturbed)
-        inner = info.get("disturbance_w")
+        inner = info.get(DISTURBANCE_W)
         # Stacked disturbances add up: report the total w that reached the env.
-        info["disturbance_w"] = w if inner is None else w + np.asarray(inner, dtype=np.float64)
+        info[DISTURBANCE_W] = w if inner is None else w + np.asarray(inner, dtype=np.float64)
         return obs, reward, terminated, truncated, info
 
 

@@ -14,30 +14,29 @@ from safe_joint_env import _kernel
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._budget import measurement
 from safe_joint_env.wrappers._contract import PassesContractThrough, StateFn, resolve_joint_access
+from safe_joint_env.wrappers.keys import (
+    ACC_COMMAND,
+    ACC_ERROR_MAX,
+    ACC_REALISED_ABS_MAX,
+    DISTURBANCE_OVER_BUDGET,
+    DISTURBANCE_W,
+    ENDSTOP_HIT,
+    ENDSTOP_IMPACT_SPEED,
+    EPISODE_KEYS,
+    JOINT_DQ_ABS_MAX,
+    JOINT_Q_MAX,
+    JOINT_Q_MIN,
+    TORQUE_SATURATED,
+    VELOCITY_SATURATED,
+)
 
 __all__ = ["EPISODE_KEYS", "EXCESS_KINDS", "VIOLATION_KINDS", "JointLimitMonitor", "step_excess"]
 
 #: Kinds of violation counted per step. ``torque``: the env reported a saturated actuator
-#: (``info["torque_saturated"]``), so the commanded acceleration was not realised.
+#: (``info[TORQUE_SATURATED]``), so the commanded acceleration was not realised.
 VIOLATION_KINDS: tuple[str, ...] = ("position", "velocity", "acceleration", "torque")
 #: Kinds with a continuous excess (rad, rad/s, rad/s^2) and an ``episode_max_*_excess`` key.
 EXCESS_KINDS: tuple[str, ...] = ("position", "velocity", "acceleration")
-#: Keys added to the last step's ``info`` of each episode (for ``Monitor(info_keywords=...)``).
-EPISODE_KEYS: tuple[str, ...] = (
-    "episode_steps",
-    "episode_violation_steps",
-    "episode_violations_position",
-    "episode_violations_velocity",
-    "episode_violations_acceleration",
-    "episode_max_position_excess",
-    "episode_max_velocity_excess",
-    "episode_max_acceleration_excess",
-    "episode_shield_interventions",
-    "episode_cost",
-    "episode_violations_torque",
-    "episode_recovery_steps",
-    "episode_disturbance_over_budget",
-)
 
 
 _VIOLATION_KEYS = tuple(f"violation_{k}" for k in VIOLATION_KINDS)
@@ -54,8 +53,8 @@ _MARK = 1e-6
 
 #: The info keys the monitor reads as numbers (checked by name when one is malformed).
 _NUMERIC_KEYS = (
-    "joint_q_min", "joint_q_max", "joint_dq_abs_max", "acc_realised_abs_max", "acc_command",
-    "shield_acc_applied", "disturbance_w", "acc_error_max", "endstop_impact_speed",
+    JOINT_Q_MIN, JOINT_Q_MAX, JOINT_DQ_ABS_MAX, ACC_REALISED_ABS_MAX, ACC_COMMAND,
+    "shield_acc_applied", DISTURBANCE_W, ACC_ERROR_MAX, ENDSTOP_IMPACT_SPEED,
 )  # fmt: skip
 
 
@@ -115,25 +114,25 @@ def step_excess(
     ``endstop_impact_speed^2 / (2 ddq_max)``; a joint with ``velocity_saturated`` is a
     velocity violation (excess not measured: recorded as ``_MARK``).
     """
-    if "joint_q_max" in info:
-        q_lo = np.asarray(info["joint_q_min"], dtype=np.float64)
-        q_hi = np.asarray(info["joint_q_max"], dtype=np.float64)
-        v = np.asarray(info["joint_dq_abs_max"], dtype=np.float64)
+    if JOINT_Q_MAX in info:
+        q_lo = np.asarray(info[JOINT_Q_MIN], dtype=np.float64)
+        q_hi = np.asarray(info[JOINT_Q_MAX], dtype=np.float64)
+        v = np.asarray(info[JOINT_DQ_ABS_MAX], dtype=np.float64)
     else:
         if state is None:
-            raise KeyError("joint_q_max")
+            raise KeyError(JOINT_Q_MAX)
         q, dq = (np.asarray(x, dtype=np.float64) for x in state())
         q_lo = q_hi = q
         v = np.abs(dq)
-    w = info.get("disturbance_w")
+    w = info.get(DISTURBANCE_W)
     w_ok: Any = True
-    if "acc_realised_abs_max" in info:
-        acc = raw = np.asarray(info["acc_realised_abs_max"], dtype=np.float64)
+    if ACC_REALISED_ABS_MAX in info:
+        acc = raw = np.asarray(info[ACC_REALISED_ABS_MAX], dtype=np.float64)
         if w is not None:
             w = np.asarray(w, dtype=np.float64)
             acc, w_ok = acc - np.abs(w), np.isfinite(w)
-    elif "acc_command" in info:
-        acc = raw = np.asarray(info["acc_command"], dtype=np.float64)
+    elif ACC_COMMAND in info:
+        acc = raw = np.asarray(info[ACC_COMMAND], dtype=np.float64)
         if w is not None:
             w = np.asarray(w, dtype=np.float64)
             acc, w_ok = acc - w, np.isfinite(w)
@@ -142,17 +141,17 @@ def step_excess(
         acc = np.abs(raw := np.asarray(info["shield_acc_applied"], dtype=np.float64))
     else:
         acc = raw = np.zeros_like(q_hi)
-    sat = info.get("torque_saturated")
+    sat = info.get(TORQUE_SATURATED)
     torque = np.zeros_like(q_hi) if sat is None else np.asarray(sat, dtype=bool).astype(np.float64)
     zero = 0.0
     position = np.maximum(np.maximum(q_hi - limits.q_max, limits.q_min - q_lo), zero)
     velocity = np.maximum(v - limits.dq_max, zero)
-    hit = info.get("endstop_hit")
+    hit = info.get(ENDSTOP_HIT)
     if hit is not None:
-        speed = np.asarray(info.get("endstop_impact_speed", 0.0), dtype=np.float64)
+        speed = np.asarray(info.get(ENDSTOP_IMPACT_SPEED, 0.0), dtype=np.float64)
         stop = np.maximum(speed * speed / (2.0 * limits.ddq_max), _MARK)
         position = np.where(np.asarray(hit, dtype=bool), np.maximum(position, stop), position)
-    saturated = info.get("velocity_saturated")
+    saturated = info.get(VELOCITY_SATURATED)
     if saturated is not None:
         velocity = np.where(
             np.asarray(saturated, dtype=bool), np.maximum(velocity, _MARK), velocity
@@ -198,7 +197,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
     (``episode_recovery_steps``: steps on which the shield found some joint outside the
     kernel and used the recovery box, ``info["shield_recovery"]``) and the steps whose
     realised disturbance exceeded the shield's budget
-    (``episode_disturbance_over_budget``, ``info["disturbance_over_budget"]``).
+    (``episode_disturbance_over_budget``, ``info[DISTURBANCE_OVER_BUDGET]``).
 
     Attributes:
         totals: Running counts across episodes: ``steps``, ``violation_steps``,
@@ -243,7 +242,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         self._warned = False
         self.totals: dict[str, int] = dict.fromkeys(
             ("steps", "violation_steps", "episodes", "episodes_with_violation", *VIOLATION_KINDS,
-             "recovery_steps", "disturbance_over_budget"),
+             "recovery_steps", DISTURBANCE_OVER_BUDGET),
             0,
         )  # fmt: skip
         self.max_excess: dict[str, float] = dict.fromkeys(EXCESS_KINDS, 0.0)
@@ -288,7 +287,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         return step_excess(info, self.joint_limits, self._read_state)
 
     def _warn_without_extremes(self, info: dict[str, Any]) -> None:
-        if "joint_q_max" not in info and not self._warned:
+        if JOINT_Q_MAX not in info and not self._warned:
             warnings.warn(
                 "JointLimitMonitor: the env reports no per-step extremes (info['joint_q_max'] ...);"
                 " counting violations at step ends only: crossings between steps are missed",
@@ -301,23 +300,26 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
 
         A NaN excess is +inf (a NaN state is not a safe state). The usual step (per-step
         extremes of shape (n,), no end stops) takes one compiled call,
-        ``_kernel.excess_loop``; anything else `step_excess`, with the same numbers.
+        ``_kernel.excess_loop``; anything else `step_excess`, with the same numbers (the
+        twin is kept for speed: the monitor's own cost per step in
+        ``benchmarks/bench_shield.py``'s level-by-level table; tests/wrappers/test_monitor_kernel.py
+        compares the two).
         """
         n = self.joint_limits.n
-        if "joint_q_max" in info and "endstop_hit" not in info and "velocity_saturated" not in info:
-            q_lo = _floats(info, "joint_q_min")
-            q_hi = _floats(info, "joint_q_max")
-            v = _floats(info, "joint_dq_abs_max")
-            w = self._zeros if info.get("disturbance_w") is None else _floats(info, "disturbance_w")
-            if "acc_realised_abs_max" in info:
-                mode, acc = _kernel.ACC_REALISED, _floats(info, "acc_realised_abs_max")
-            elif "acc_command" in info:
-                mode, acc = _kernel.ACC_COMMAND, _floats(info, "acc_command")
+        if JOINT_Q_MAX in info and ENDSTOP_HIT not in info and VELOCITY_SATURATED not in info:
+            q_lo = _floats(info, JOINT_Q_MIN)
+            q_hi = _floats(info, JOINT_Q_MAX)
+            v = _floats(info, JOINT_DQ_ABS_MAX)
+            w = self._zeros if info.get(DISTURBANCE_W) is None else _floats(info, DISTURBANCE_W)
+            if ACC_REALISED_ABS_MAX in info:
+                mode, acc = _kernel.ACC_REALISED, _floats(info, ACC_REALISED_ABS_MAX)
+            elif ACC_COMMAND in info:
+                mode, acc = _kernel.ACC_COMMAND, _floats(info, ACC_COMMAND)
             elif "shield_acc_applied" in info:
                 mode, acc = _kernel.ACC_APPLIED, _floats(info, "shield_acc_applied")
             else:
                 mode, acc = _kernel.ACC_NONE, self._zeros
-            sat = info.get("torque_saturated")
+            sat = info.get(TORQUE_SATURATED)
             sat = self._no_sat if sat is None else np.asarray(sat, dtype=bool)
             shape = (n,)
             if (
@@ -346,7 +348,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         leaves the step's acceleration unverified: its joints get an acceleration excess
         of +inf, never a clean step.
         """
-        e = measurement(info, "acc_error_max", (self.joint_limits.n,))
+        e = measurement(info, ACC_ERROR_MAX, (self.joint_limits.n,))
         bad = np.broadcast_to(~(e >= 0.0) | ~np.isfinite(e), (self.joint_limits.n,))
         if not bad.any():
             return rows, peaks
@@ -365,7 +367,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         except (TypeError, ValueError):
             _name_bad_key(info, self.joint_limits.n)  # raises the error naming the key
             raise
-        if "acc_error_max" in info:
+        if ACC_ERROR_MAX in info:
             rows, peaks = self._unverified(info, rows, peaks)
         ep, tot, top = self._episode, self.totals, self.max_excess
         tol = self.tol
@@ -396,9 +398,9 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         if info.get("shield_recovery", False):
             ep["episode_recovery_steps"] += 1
             tot["recovery_steps"] += 1
-        if info.get("disturbance_over_budget", False):
+        if info.get(DISTURBANCE_OVER_BUDGET, False):
             ep["episode_disturbance_over_budget"] += 1
-            tot["disturbance_over_budget"] += 1
+            tot[DISTURBANCE_OVER_BUDGET] += 1
         self._closed = False
         if terminated or truncated:
             self._close_episode()

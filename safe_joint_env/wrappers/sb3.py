@@ -33,6 +33,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper  # noqa: E402
 from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method  # noqa: E402
 from safe_joint_env.limits import JointLimits  # noqa: E402
 from safe_joint_env.wrappers._action_map import ActionMap, check_real  # noqa: E402
+from safe_joint_env.wrappers.keys import REWARD_TASK  # noqa: E402
 from safe_joint_env.wrappers.settings import (  # noqa: E402
     InfoMode,
     InvalidActionMode,
@@ -210,7 +211,7 @@ class VecJointLimitShield(VecEnvWrapper):
                 info[key] = col[i]
             info["shield_action_applied"] = act[i]
             info["shield_penalty"] = pen[i]
-            info["reward_task"] = tk[i]
+            info[REWARD_TASK] = tk[i]
             if not self._lean:
                 info["shield_acc_proposed"] = r.proposed[i]
                 info["shield_acc_applied"] = r.applied[i]

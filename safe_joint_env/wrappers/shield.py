@@ -29,6 +29,14 @@ from safe_joint_env.wrappers._contract import (
     refuse_unknown_actions,
     resolve_joint_access,
 )
+from safe_joint_env.wrappers.keys import (
+    ACC_COMMAND,
+    ACC_ERROR_MAX,
+    DISTURBANCE_OVER_BUDGET,
+    DISTURBANCE_W,
+    LEAN_KEYS,
+    REWARD_TASK,
+)
 from safe_joint_env.wrappers.settings import (
     INFO_MODES,
     PROJECTIONS,
@@ -51,17 +59,6 @@ __all__ = [
 
 _F64 = np.dtype(np.float64)
 _F32 = np.dtype(np.float32)
-#: The ``info`` keys of ``info="lean"`` (scalars, and the action passed to the env).
-LEAN_KEYS: tuple[str, ...] = (
-    "shield_action_applied",
-    "shield_intervened",
-    "shield_correction",
-    "shield_viable",
-    "shield_recovery",
-    "shield_invalid_action",
-    "shield_penalty",
-    "reward_task",
-)
 
 
 class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, PassesContractThrough):
@@ -109,7 +106,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         intervention_penalty: ``k``: the reward is reduced by ``k * shield_correction**2``,
             the correction ``||applied / ddq_max - u||`` with ``u`` the proposal over
             ``ddq_max`` clipped to [-1, 1] (``info["shield_penalty"]``; the env's reward is
-            ``info["reward_task"]``).
+            ``info[REWARD_TASK]``).
         on_invalid_action: ``"raise"`` (``ValueError``) or ``"brake"`` (apply the box's
             strongest deceleration) for a non-finite action.
         bound: ``"paper"`` or ``"multistep"``: which ``max_disturbance`` caps ``w_max``.
@@ -282,17 +279,17 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         k = self.intervention_penalty
         penalty = k * r.correction * r.correction if k else 0.0
         info["shield_penalty"] = penalty
-        info["reward_task"] = reward
+        info[REWARD_TASK] = reward
         if self._check_state:
             self._check_state = False
             self._check_state_fn()
-        if self._check_command and "acc_command" in info:
+        if self._check_command and ACC_COMMAND in info:
             self._check_executed(info)
-        has_w = "disturbance_w" in info
-        if "acc_error_max" in info or (has_w and not self._w_static_ok):
-            info["disturbance_over_budget"] = disturbance_over_budget(info, self._budget)
+        has_w = DISTURBANCE_W in info
+        if ACC_ERROR_MAX in info or (has_w and not self._w_static_ok):
+            info[DISTURBANCE_OVER_BUDGET] = disturbance_over_budget(info, self._budget)
         elif has_w:
-            info["disturbance_over_budget"] = False
+            info[DISTURBANCE_OVER_BUDGET] = False
         return obs, float(reward) - penalty, terminated, truncated, info
 
     def _check_state_fn(self) -> None:
@@ -327,14 +324,14 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         Gymnasium ``ActionWrapper``) would otherwise make the box meaningless, silently.
 
         Raises:
-            ValueError: the env's ``info["acc_command"]`` minus ``info["disturbance_w"]``
+            ValueError: the env's ``info[ACC_COMMAND]`` minus ``info[DISTURBANCE_W]``
                 differs from the applied acceleration by more than ``1e-9 ddq_max``.
         """
         self._check_command = self._custom_map  # custom maps: every step; else once per episode
         applied = self._projector.applied_view()
-        executed = measurement(info, "acc_command")
-        if "disturbance_w" in info:
-            executed = executed - measurement(info, "disturbance_w")
+        executed = measurement(info, ACC_COMMAND)
+        if DISTURBANCE_W in info:
+            executed = executed - measurement(info, DISTURBANCE_W)
         if executed.shape != applied.shape:
             return  # an env whose acc_command has another layout: nothing to compare
         ddq_max = self.joint_limits.ddq_max

@@ -27,6 +27,18 @@ from safe_joint_env.wrappers._contract import (
     vector_levels,
 )
 from safe_joint_env.wrappers._mujoco import limits_from_model, unknown_actions_error
+from safe_joint_env.wrappers.keys import (
+    ACC_COMMAND,
+    ACC_ERROR_MAX,
+    ACC_REALISED_ABS_MAX,
+    DISTURBANCE_OVER_BUDGET,
+    DISTURBANCE_W,
+    JOINT_DQ_ABS_MAX,
+    JOINT_Q_MAX,
+    JOINT_Q_MIN,
+    REWARD_TASK,
+    TORQUE_SATURATED,
+)
 from safe_joint_env.wrappers.monitor import EPISODE_KEYS, EXCESS_KINDS, VIOLATION_KINDS, step_excess
 from safe_joint_env.wrappers.settings import (
     InfoMode,
@@ -249,7 +261,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             "shield_recovery": r.recovery,
             "shield_invalid_action": r.invalid,
             "shield_penalty": penalty,
-            "reward_task": np.asarray(rewards, dtype=np.float64),
+            REWARD_TASK: np.asarray(rewards, dtype=np.float64),
         }
         if not self._lean:
             extra.update(
@@ -263,13 +275,13 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         for key, v in extra.items():
             infos[key] = v
             infos["_" + key] = active.copy()
-        step_info, mask = step_rows(infos, ("disturbance_w", "acc_error_max"))
+        step_info, mask = step_rows(infos, (DISTURBANCE_W, ACC_ERROR_MAX))
         if mask is not None:
             over = np.zeros(self.num_envs, dtype=bool)
             for i in np.flatnonzero(mask):
                 row = {k: v[i] for k, v in step_info.items()}
                 over[i] = bool(disturbance_over_budget(row, self._budget))
-            infos["disturbance_over_budget"] = over
+            infos[DISTURBANCE_OVER_BUDGET] = over
             infos["_disturbance_over_budget"] = mask
         return (
             obs,
@@ -523,9 +535,9 @@ def step_rows(
 
 
 _MONITOR_KEYS: tuple[str, ...] = (
-    "joint_q_min", "joint_q_max", "joint_dq_abs_max", "acc_command", "acc_error_max",
-    "acc_realised_abs_max", "disturbance_w", "torque_saturated", "shield_acc_applied",
-    "shield_intervened", "shield_recovery", "disturbance_over_budget",
+    JOINT_Q_MIN, JOINT_Q_MAX, JOINT_DQ_ABS_MAX, ACC_COMMAND, ACC_ERROR_MAX,
+    ACC_REALISED_ABS_MAX, DISTURBANCE_W, TORQUE_SATURATED, "shield_acc_applied",
+    "shield_intervened", "shield_recovery", DISTURBANCE_OVER_BUDGET,
 )  # fmt: skip
 
 
@@ -582,7 +594,7 @@ class VectorJointLimitMonitor(VectorWrapper, gym.utils.RecordConstructorArgs):
         self._resetting = np.zeros(env.num_envs, dtype=bool)
         self.totals: dict[str, int] = dict.fromkeys(
             ("steps", "violation_steps", "episodes", "episodes_with_violation", *VIOLATION_KINDS,
-             "recovery_steps", "disturbance_over_budget"),
+             "recovery_steps", DISTURBANCE_OVER_BUDGET),
             0,
         )  # fmt: skip
         self.max_excess: dict[str, float] = dict.fromkeys(EXCESS_KINDS, 0.0)
@@ -623,8 +635,8 @@ class VectorJointLimitMonitor(VectorWrapper, gym.utils.RecordConstructorArgs):
         """Step and account every sub-env's violations."""
         obs, rewards, terminations, truncations, infos = self.env.step(actions)
         rows, _ = step_rows(infos, _MONITOR_KEYS)
-        if "joint_q_max" in rows:
-            active = step_rows(infos, ("joint_q_max",))[1]
+        if JOINT_Q_MAX in rows:
+            active = step_rows(infos, (JOINT_Q_MAX,))[1]
             assert active is not None
         else:
             active = ~self._resetting
@@ -672,13 +684,13 @@ class VectorJointLimitMonitor(VectorWrapper, gym.utils.RecordConstructorArgs):
         ep["episode_cost"] += cost
         ep["episode_violation_steps"] += any_v
         ep["episode_shield_interventions"] += flag("shield_intervened")
-        recovery, over = flag("shield_recovery"), flag("disturbance_over_budget")
+        recovery, over = flag("shield_recovery"), flag(DISTURBANCE_OVER_BUDGET)
         ep["episode_recovery_steps"] += recovery
         ep["episode_disturbance_over_budget"] += over
         tot["steps"] += int(active.sum())
         tot["violation_steps"] += int(any_v.sum())
         tot["recovery_steps"] += int(recovery.sum())
-        tot["disturbance_over_budget"] += int(over.sum())
+        tot[DISTURBANCE_OVER_BUDGET] += int(over.sum())
         if done.any():
             tot["episodes"] += int(done.sum())
             tot["episodes_with_violation"] += int(
