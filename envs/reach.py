@@ -122,8 +122,9 @@ class ReachEnv(MujocoEnv):
     Observation (``observation``):
         ``"normalized"`` (default, float64, ``3n + 6``): ``[q_n (n), dq_n (n), ee (3),
         target - ee (3), a_prev (n)]`` with ``q_n = (q - mid) / half`` (the joint's
-        range; [-pi, pi] where unlimited), ``dq_n = dq / dq_max``, positions in m and
-        ``a_prev`` the previous action the env received (0 after reset).
+        range; [-pi, pi] where unlimited), ``dq_n = dq / dq_max``, positions in m
+        (``target - ee`` divided by ``distance_scale``) and ``a_prev`` the previous
+        action the env received (0 after reset).
         ``"raw"`` (``2n + 9``): ``[q, dq, ee, target, target - ee]`` in rad, rad/s, m.
         ``"goal"``: a ``Dict`` with ``observation = [q_n, dq_n, ee, a_prev]`` (``3n + 3``),
         ``achieved_goal = ee`` and ``desired_goal = target`` (3 each, m): the
@@ -138,9 +139,6 @@ class ReachEnv(MujocoEnv):
         the controller's model (optionally perturbed by ``model_error``) turns the
         commanded acceleration into joint forces, applied to the true model and
         integrated by ``mj_step`` (Euler with ``mjDSBL_EULERDAMP``, contacts off).
-
-    Observation (float64): ``[q (n), dq (n), ee_pos (3), target_pos (3), target - ee (3)]``
-    in rad, rad/s and m.
 
     Reward (`goal_reward`): ``reward_dist + reward_ctrl + reward_success``.
     ``reward_type="dense"``: ``reward_dist = -||target - ee||`` (m) and
