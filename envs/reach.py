@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from safe_joint_env.envs import _substeps
 from safe_joint_env.envs.models import load_spec
 
-from safe_joint_env import JointLimits, _kernel, is_viable, max_disturbance
+from safe_joint_env import JointLimits, is_viable, kinematics, max_disturbance
 
 __all__ = ["Dynamics", "ModelError", "PhysicsUnstableError", "ReachEnv", "torque_mode_w_max"]
 
@@ -867,7 +867,7 @@ class ReachEnv(MujocoEnv):
         q = d.qpos[self._qi]
         dq = d.qvel[self._vi]
         q1, dq1, lo, hi, vmax = self._buf
-        _kernel.zoh_loop(q, dq, acc, self._dt, q1, dq1, lo, hi, vmax)
+        kinematics.zoh_into(q, dq, acc, self._dt, q1, dq1, lo, hi, vmax)
         d.qpos[self._qi] = q1
         d.qvel[self._vi] = dq1
         d.time += self._dt
@@ -896,7 +896,7 @@ class ReachEnv(MujocoEnv):
         q, dq = d.qpos[self._qadr].copy(), d.qvel[self._dadr].copy()
         n = self.n_joints
         q1, dq1, lo, hi, vabs = (b.copy() for b in self._buf)
-        _kernel.zoh_loop(q, dq, acc, self.dt, q1, dq1, lo, hi, vabs)
+        kinematics.zoh_into(q, dq, acc, self.dt, q1, dq1, lo, hi, vabs)
         hit = np.zeros(n, dtype=bool)
         impact = np.zeros(n)
         sat = np.zeros(n, dtype=bool)

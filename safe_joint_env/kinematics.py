@@ -15,8 +15,30 @@ from numpy.typing import ArrayLike, NDArray
 from safe_joint_env import _kernel
 from safe_joint_env.bounds import _as_float_array, _check_dt
 from safe_joint_env.errors import StateError
+from safe_joint_env.limits import JointLimits
 
-__all__ = ["StepExtremes", "integrate", "step_extremes", "zoh_step"]
+__all__ = [
+    "ACC_APPLIED",
+    "ACC_COMMAND",
+    "ACC_NONE",
+    "ACC_REALISED",
+    "StepExtremes",
+    "excess_into",
+    "integrate",
+    "limit_rows",
+    "step_extremes",
+    "zoh_into",
+    "zoh_step",
+]
+
+#: Which acceleration `excess_into` holds against ``ddq_max``: the realised peak, the
+#: executed command less the disturbance, the shield's applied command, or none.
+ACC_REALISED, ACC_COMMAND, ACC_APPLIED, ACC_NONE = (
+    _kernel.ACC_REALISED,
+    _kernel.ACC_COMMAND,
+    _kernel.ACC_APPLIED,
+    _kernel.ACC_NONE,
+)
 
 
 class StepExtremes(NamedTuple):
@@ -107,3 +129,57 @@ def zoh_step(
     """`integrate` and `step_extremes` in one pass: ``(q_next, dq_next, extremes)``."""
     q1, dq1, lo, hi, vmax = _zoh(q, dq, acc, dt)
     return q1, dq1, StepExtremes(lo, hi, vmax)
+
+
+def zoh_into(
+    q: NDArray[np.float64],
+    dq: NDArray[np.float64],
+    acc: NDArray[np.float64],
+    dt: float,
+    q1: NDArray[np.float64],
+    dq1: NDArray[np.float64],
+    q_min: NDArray[np.float64],
+    q_max: NDArray[np.float64],
+    dq_abs_max: NDArray[np.float64],
+) -> None:
+    """`zoh_step` and `step_extremes` of one state into given arrays: the envs' fast path.
+
+    Unchecked: every array is C-contiguous float64 of one shape (n,), ``dt > 0``, and the
+    caller has checked the inputs (the envs check the action; their state is finite).
+    Writes the state after ``dt`` (``q1``, ``dq1``) and the step's extremes.
+    """
+    _kernel.zoh_loop(q, dq, acc, dt, q1, dq1, q_min, q_max, dq_abs_max)
+
+
+def limit_rows(limits: JointLimits) -> NDArray[np.float64]:
+    """The (4, n) rows ``q_min, q_max, dq_max, ddq_max`` that `excess_into` takes."""
+    rows = np.empty((4, limits.n))
+    rows[_kernel.L_QMIN] = limits.q_min
+    rows[_kernel.L_QMAX] = limits.q_max
+    rows[_kernel.L_DQMAX] = limits.dq_max
+    rows[_kernel.L_DDQMAX] = limits.ddq_max
+    return rows
+
+
+def excess_into(
+    q_lo: NDArray[np.float64],
+    q_hi: NDArray[np.float64],
+    dq_abs: NDArray[np.float64],
+    acc: NDArray[np.float64],
+    w: NDArray[np.float64],
+    saturated: NDArray[np.bool_],
+    rows: NDArray[np.float64],
+    mode: int,
+    out: NDArray[np.float64],
+) -> tuple[float, float, float, float]:
+    """Each joint's excess over its limits in one step, into ``out`` (4, n): the monitor's path.
+
+    Rows of ``out``: position (rad), velocity (rad/s), acceleration (rad/s^2; which one:
+    ``mode``, one of ``ACC_*``, with ``w`` the injected disturbance taken off), torque
+    (1.0 where ``saturated``). A NaN extreme counts as an infinite excess. Unchecked:
+    (n,) float64 arrays (``saturated`` bool), ``rows`` from `limit_rows`.
+
+    Returns:
+        The largest entry of each row.
+    """
+    return _kernel.excess_loop(q_lo, q_hi, dq_abs, acc, w, saturated, rows, mode, out)

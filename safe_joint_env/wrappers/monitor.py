@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_joint_env import _kernel
+from safe_joint_env import kinematics
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._budget import measurement
 from safe_joint_env.wrappers._contract import PassesContractThrough, StateFn, resolve_joint_access
@@ -251,7 +251,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
         lim = self.joint_limits
         # The compiled per-step path (_rows): the limits as one private (4, n) array, and
         # the zeros / no-saturation rows for keys a step does not report (read only).
-        self._lim_rows = np.stack([lim.q_min, lim.q_max, lim.dq_max, lim.ddq_max])
+        self._lim_rows = kinematics.limit_rows(lim)
         self._zeros = np.zeros(lim.n)
         self._no_sat = np.zeros(lim.n, dtype=bool)
 
@@ -300,7 +300,7 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
 
         A NaN excess is +inf (a NaN state is not a safe state). The usual step (per-step
         extremes of shape (n,), no end stops) takes one compiled call,
-        ``_kernel.excess_loop``; anything else `step_excess`, with the same numbers (the
+        `safe_joint_env.kinematics.excess_into`; anything else `step_excess`, with the same numbers (the
         twin is kept for speed: the monitor's own cost per step in
         ``benchmarks/bench_shield.py``'s level-by-level table; tests/wrappers/test_monitor_kernel.py
         compares the two).
@@ -312,13 +312,13 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
             v = _floats(info, JOINT_DQ_ABS_MAX)
             w = self._zeros if info.get(DISTURBANCE_W) is None else _floats(info, DISTURBANCE_W)
             if ACC_REALISED_ABS_MAX in info:
-                mode, acc = _kernel.ACC_REALISED, _floats(info, ACC_REALISED_ABS_MAX)
+                mode, acc = kinematics.ACC_REALISED, _floats(info, ACC_REALISED_ABS_MAX)
             elif ACC_COMMAND in info:
-                mode, acc = _kernel.ACC_COMMAND, _floats(info, ACC_COMMAND)
+                mode, acc = kinematics.ACC_COMMAND, _floats(info, ACC_COMMAND)
             elif "shield_acc_applied" in info:
-                mode, acc = _kernel.ACC_APPLIED, _floats(info, "shield_acc_applied")
+                mode, acc = kinematics.ACC_APPLIED, _floats(info, "shield_acc_applied")
             else:
-                mode, acc = _kernel.ACC_NONE, self._zeros
+                mode, acc = kinematics.ACC_NONE, self._zeros
             sat = info.get(TORQUE_SATURATED)
             sat = self._no_sat if sat is None else np.asarray(sat, dtype=bool)
             shape = (n,)
@@ -327,7 +327,9 @@ class JointLimitMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs, PassesCont
                 and acc.shape == shape and w.shape == shape and sat.shape == shape
             ):  # fmt: skip
                 out = np.empty((4, n))
-                peaks = _kernel.excess_loop(q_lo, q_hi, v, acc, w, sat, self._lim_rows, mode, out)
+                peaks = kinematics.excess_into(
+                    q_lo, q_hi, v, acc, w, sat, self._lim_rows, mode, out
+                )
                 return out, peaks
         ex = step_excess(info, self.joint_limits, self._read_state)
         rows, peaks = [], []
