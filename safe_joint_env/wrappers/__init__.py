@@ -7,6 +7,7 @@ from safe_joint_env.wrappers.disturbance import (
 )
 from safe_joint_env.wrappers.factory import make_shielded_env
 from safe_joint_env.wrappers.monitor import EPISODE_KEYS, VIOLATION_KINDS, JointLimitMonitor
+from safe_joint_env.wrappers.settings import ShieldConfig
 from safe_joint_env.wrappers.shield import JointLimitShield
 from safe_joint_env.wrappers.vector import VectorJointLimitMonitor, VectorJointLimitShield
 
@@ -17,6 +18,7 @@ __all__ = [
     "AccelerationDisturbance",
     "JointLimitMonitor",
     "JointLimitShield",
+    "ShieldConfig",
     "VectorJointLimitMonitor",
     "VectorJointLimitShield",
     "make_shielded_env",

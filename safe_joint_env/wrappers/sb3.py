@@ -11,9 +11,9 @@ Example:
     >>> from stable_baselines3.common.env_util import make_vec_env
     >>> venv = VecJointLimitShield(make_vec_env("SafeJoint/PlanarReach-v0", n_envs=2), w_max=0.5)
     >>> _ = venv.reset()
-    >>> _, _, _, infos = venv.step(np.ones((2, 3), dtype=np.float32))
-    >>> sorted(k for k in infos[0] if k.startswith("shield_"))[:3]
-    ['shield_action_applied', 'shield_correction', 'shield_intervened']
+    >>> _, _, _, (info, _) = venv.step(np.ones((2, 3), dtype=np.float32))
+    >>> bool(info.get("shield_correction") >= 0), "shield_lower" in info  # lean info
+    (True, False)
 """
 
 from __future__ import annotations
