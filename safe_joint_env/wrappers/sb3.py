@@ -30,9 +30,9 @@ require_extra("VecJointLimitShield (safe_joint_env.wrappers.sb3)", "train")
 
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper  # noqa: E402
 
-from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method  # noqa: E402
+from safe_joint_env.bounds import DisturbanceBound, Method  # noqa: E402
 from safe_joint_env.limits import JointLimits  # noqa: E402
-from safe_joint_env.wrappers._action_map import ActionMap, check_real  # noqa: E402
+from safe_joint_env.wrappers._action_map import check_real  # noqa: E402
 from safe_joint_env.wrappers.keys import REWARD_TASK  # noqa: E402
 from safe_joint_env.wrappers.settings import (  # noqa: E402
     InfoMode,
@@ -42,9 +42,10 @@ from safe_joint_env.wrappers.settings import (  # noqa: E402
     config_from,
 )
 from safe_joint_env.wrappers.vector import (  # noqa: E402
-    _refuse_state_dependent_maps,
-    _resolve_vector,
+    bind_batch_shield,
+    check_state_shape,
     make_vector_reader,
+    project_batch,
 )
 
 __all__ = ["VecJointLimitShield"]
@@ -143,24 +144,13 @@ class VecJointLimitShield(VecEnvWrapper):
             cfg = cfg.replace(info="lean")
         super().__init__(venv)
         self.config: ShieldConfig = cfg
-        lim, step, acc_scale = _resolve_vector(
-            venv, limits, dt, dq_max, ddq_max, state_fn, bool(actions_are_accelerations),
-            "VecJointLimitShield",
+        lim, self.dt, self.bounds, self._map, self._projector = bind_batch_shield(
+            venv, cfg, venv.action_space, limits=limits, dt=dt, dq_max=dq_max, ddq_max=ddq_max,
+            state_fn=state_fn, opt_in=bool(actions_are_accelerations), maps=(None, None),
+            who="VecJointLimitShield",
         )  # fmt: skip
         self.joint_limits = lim
-        self.dt = float(step)
         n = lim.n
-        if venv.action_space.shape != (n,):
-            raise ValueError(
-                f"Expected the action space to have shape ({n},), got {venv.action_space.shape}"
-            )
-        _refuse_state_dependent_maps(venv, "VecJointLimitShield")
-        self.bounds = AccelerationBounds(lim, self.dt, cfg.w_max, cfg.method, bound=cfg.bound)
-        amap = ActionMap(venv.action_space, lim, acc_scale, None, None, "VecJointLimitShield",
-                         batch=self.num_envs)  # fmt: skip
-        self._projector = self.bounds.projector(
-            amap.center, amap.half, scale=cfg.scale, brake=cfg.brake
-        )
         self._read = make_vector_reader(venv, n, state_fn, lim)
         self._shape = (self.num_envs, n)
         self._lean = cfg.info == "lean"
@@ -170,12 +160,7 @@ class VecJointLimitShield(VecEnvWrapper):
     def reset(self) -> Any:
         """Reset every sub-env (SB3's ``VecEnv.reset``)."""
         obs = self.venv.reset()
-        q, dq = self._read()
-        if np.shape(q) != self._shape or np.shape(dq) != self._shape:
-            raise ValueError(
-                f"VecJointLimitShield: expected the joint state (q, dq) to have shape "
-                f"{self._shape} each, got {np.shape(q)} and {np.shape(dq)}"
-            )
+        check_state_shape(self._read, self._shape, "VecJointLimitShield")
         return obs
 
     def step_async(self, actions: NDArray[Any]) -> None:
@@ -185,16 +170,9 @@ class VecJointLimitShield(VecEnvWrapper):
             a = np.asarray(check_real(actions, "VecJointLimitShield", "actions"), dtype=np.float64)
             if a.shape != self._shape:
                 raise ValueError(f"Expected actions of shape {self._shape}, got {a.shape}")
-        q, dq = self._read()
-        r = self._projector(q, dq, np.ascontiguousarray(a))
-        if r.unbraked:
-            i, j = np.argwhere(~np.isfinite(a))[0]
-            raise ValueError(
-                f"Expected finite actions, got {a[i, j]} for sub-env {i}, "
-                f"{self.joint_limits.label(int(j))}"
-            )
+        r, applied = project_batch(self._projector, self._map, self._read, np.ascontiguousarray(a))
         self._last = r
-        self.venv.step_async(r.action)
+        self.venv.step_async(applied)
 
     def step_wait(self) -> Any:
         """Step the sub-envs; add the shield's keys to each info and its penalty to the reward."""

@@ -13,7 +13,13 @@ import numpy as np
 from gymnasium.vector import SyncVectorEnv, VectorActionWrapper, VectorEnv, VectorWrapper
 from numpy.typing import ArrayLike, NDArray
 
-from safe_joint_env.bounds import AccelerationBounds, DisturbanceBound, Method
+from safe_joint_env.bounds import (
+    AccelerationBounds,
+    DisturbanceBound,
+    Method,
+    Projector,
+    ShieldResult,
+)
 from safe_joint_env.limits import JointLimits
 from safe_joint_env.wrappers._action_map import ActionMap, check_real
 from safe_joint_env.wrappers._budget import disturbance_over_budget
@@ -163,33 +169,18 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(
                 f"Expected state_fn to be callable state_fn(vector_env) -> (q, dq), got {state_fn!r}"
             )
-        limits, dt, acc_scale = _resolve_vector(
-            env, limits, dt, dq_max, ddq_max, state_fn, bool(actions_are_accelerations),
-            "VectorJointLimitShield",
+        limits, self.dt, self.bounds, self._map, self._projector = bind_batch_shield(
+            env, cfg, env.single_action_space, limits=limits, dt=dt, dq_max=dq_max,
+            ddq_max=ddq_max, state_fn=state_fn, opt_in=bool(actions_are_accelerations),
+            maps=(action_to_acc, acc_to_action), who="VectorJointLimitShield",
         )  # fmt: skip
         self.joint_limits = limits
-        self.dt = float(dt)
-        n = limits.n
-        if env.single_action_space.shape != (n,):
-            raise ValueError(
-                f"Expected the action space to have shape ({n},), got {env.single_action_space.shape}"
-            )
-        self.bounds = AccelerationBounds(limits, self.dt, cfg.w_max, cfg.method, bound=cfg.bound)
         self.projection: Projection = cfg.projection
         self.intervention_penalty = cfg.intervention_penalty
         self.on_invalid_action: InvalidActionMode = cfg.on_invalid_action
         self.info_mode: InfoMode = cfg.info
         self._lean = cfg.info == "lean"
         self._ddq = limits.ddq_max
-        if action_to_acc is None and acc_to_action is None:
-            _refuse_state_dependent_maps(env, "VectorJointLimitShield")
-        self._map = ActionMap(
-            env.single_action_space, limits, acc_scale, action_to_acc, acc_to_action,
-            "VectorJointLimitShield", batch=env.num_envs,
-        )  # fmt: skip
-        self._projector = self.bounds.projector(
-            self._map.center, self._map.half, scale=cfg.scale, brake=cfg.brake
-        )
         self._budget = self.bounds.w_max + 1e-12 * self._ddq
         self._state_fn = state_fn
         self._read = self._make_reader()
@@ -216,13 +207,9 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         out = self.env.reset(**kwargs)
         self._needs_reset = False
         self._resetting[:] = False
-        q, dq = self._read()
-        shape = (self.num_envs, self.joint_limits.n)
-        if np.shape(q) != shape or np.shape(dq) != shape:
-            raise ValueError(
-                f"VectorJointLimitShield: expected the joint state (q, dq) to have shape {shape} "
-                f"each, got {np.shape(q)} and {np.shape(dq)}"
-            )
+        check_state_shape(
+            self._read, (self.num_envs, self.joint_limits.n), "VectorJointLimitShield"
+        )
         return out
 
     def step(self, actions: ArrayLike) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
@@ -233,18 +220,7 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         shape = (self.num_envs, self.joint_limits.n)
         if a.shape != shape:
             raise ValueError(f"Expected actions of shape {shape}, got {a.shape}")
-        q, dq = self._read()
-        amap = self._map
-        acc = amap.to_acc(a) if amap.custom else a
-        r = self._projector(q, dq, acc)  # a non-finite state raises its StateError
-        if r.unbraked:
-            i, j = np.argwhere(~np.isfinite(acc))[0]
-            what = "" if acc is a else f" (action_to_acc gave {acc[i, j]})"
-            raise ValueError(
-                f"Expected finite actions, got {a[i, j]} for sub-env {i}, "
-                f"{self.joint_limits.label(int(j))}{what}"
-            )
-        applied_actions = amap.to_action_checked(r.applied) if amap.custom else r.action
+        r, applied_actions = project_batch(self._projector, self._map, self._read, a)
         obs, rewards, terminations, truncations, infos = self.env.step(applied_actions)
         active = ~self._resetting  # sub-envs whose action was really executed
         if self._next_step_reset:
@@ -500,6 +476,76 @@ def make_vector_reader(
         return q_buf, dq_buf
 
     return read_copies
+
+
+def bind_batch_shield(
+    env: Any,
+    cfg: ShieldConfig,
+    action_space: gym.spaces.Box,
+    *,
+    limits: JointLimits | None,
+    dt: float | None,
+    dq_max: ArrayLike | None,
+    ddq_max: ArrayLike | None,
+    state_fn: Any,
+    opt_in: bool,
+    maps: tuple[Any, Any],
+    who: str,
+) -> tuple[JointLimits, float, AccelerationBounds, ActionMap, Projector]:
+    """What both vector adapters bind at construction: limits, dt, box, action map, projector.
+
+    ``env`` is a Gymnasium ``VectorEnv`` or an SB3 ``VecEnv``; ``action_space`` one
+    sub-env's Box; ``maps`` the user's ``(action_to_acc, acc_to_action)`` for the batch.
+    """
+    lim, step, acc_scale = _resolve_vector(env, limits, dt, dq_max, ddq_max, state_fn, opt_in, who)
+    n = lim.n
+    if action_space.shape != (n,):
+        raise ValueError(
+            f"Expected the action space to have shape ({n},), got {action_space.shape}"
+        )
+    bounds = AccelerationBounds(lim, float(step), cfg.w_max, cfg.method, bound=cfg.bound)
+    if maps == (None, None):
+        _refuse_state_dependent_maps(env, who)
+    amap = ActionMap(action_space, lim, acc_scale, *maps, who, batch=env.num_envs)
+    projector = bounds.projector(amap.center, amap.half, scale=cfg.scale, brake=cfg.brake)
+    return lim, float(step), bounds, amap, projector
+
+
+def project_batch(
+    projector: Projector,
+    amap: ActionMap,
+    read: Callable[[], tuple[Any, Any]],
+    a: NDArray[np.float64],
+) -> tuple[ShieldResult, NDArray[np.float64]]:
+    """One vector step's projection: the shield's result and the actions to send down.
+
+    ``a`` (num_envs, n) float64, checked. Raises the `StateError` of a non-finite state
+    and a ``ValueError`` naming the sub-env and joint of a non-finite action that is not
+    braked.
+    """
+    q, dq = read()
+    acc = amap.to_acc(a) if amap.custom else a
+    r = projector(q, dq, acc)
+    if r.unbraked:
+        i, j = np.argwhere(~np.isfinite(acc))[0]
+        what = "" if acc is a else f" (action_to_acc gave {acc[i, j]})"
+        raise ValueError(
+            f"Expected finite actions, got {a[i, j]} for sub-env {i}, "
+            f"{projector.bounds.limits.label(int(j))}{what}"
+        )
+    return r, (amap.to_action_checked(r.applied) if amap.custom else r.action)
+
+
+def check_state_shape(
+    read: Callable[[], tuple[Any, Any]], shape: tuple[int, int], who: str
+) -> None:
+    """The reader's ``(q, dq)`` must have ``shape`` (num_envs, n) each (checked at reset)."""
+    q, dq = read()
+    if np.shape(q) != shape or np.shape(dq) != shape:
+        raise ValueError(
+            f"{who}: expected the joint state (q, dq) to have shape {shape} "
+            f"each, got {np.shape(q)} and {np.shape(dq)}"
+        )
 
 
 def step_rows(
