@@ -210,18 +210,27 @@ def _round_down(x: Fraction) -> float:
     return f
 
 
-def _check_w_max(
-    w_max: ArrayLike, limits: JointLimits, dt: float | None, bound: str = "paper"
-) -> NDArray[np.float64]:
+def w_max_array(w_max: ArrayLike) -> NDArray[np.float64]:
+    """``w_max`` as a float64 array of its own shape, or a TypeError.
+
+    Complex, object, string and bool values are refused, not converted; the range and
+    shape against the limits are `_check_w_max`'s.
+    """
     try:
         raw = np.asarray(w_max)
-        if raw.dtype.kind not in "fiu":  # complex, object, str, bool: no silent conversion
+        if raw.dtype.kind not in "fiu":
             raise TypeError(f"dtype {raw.dtype}")
-        w = np.asarray(raw, dtype=np.float64)
+        return np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise TypeError(
             f"Expected w_max to be a float or an array of floats, got {w_max!r}"
         ) from exc
+
+
+def _check_w_max(
+    w_max: ArrayLike, limits: JointLimits, dt: float | None, bound: str = "paper"
+) -> NDArray[np.float64]:
+    w = w_max_array(w_max)
     n = limits.n
     if w.ndim > 1 or (w.ndim == 1 and w.shape[0] != n):
         raise DisturbanceError(f"Expected w_max to be a scalar or of shape ({n},), got {w.shape}")

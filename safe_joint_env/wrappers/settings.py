@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from safe_joint_env.bounds import BOUNDS, METHODS, DisturbanceBound, Method
+from safe_joint_env.bounds import BOUNDS, METHODS, DisturbanceBound, Method, w_max_array
 from safe_joint_env.errors import SafeJointError
 
 __all__ = [
@@ -122,13 +122,7 @@ def _w_max_value(w: ArrayLike) -> Any:
     The range (finite, ``>= 0``, at most ``max_disturbance``) and the shape ``(n,)`` need
     the limits: `AccelerationBounds` checks them where a shield binds the config to an env.
     """
-    try:
-        raw = np.asarray(w)
-        if raw.dtype.kind not in "fiu":  # complex, object, str, bool: no silent conversion
-            raise TypeError(f"dtype {raw.dtype}")
-        arr = np.asarray(raw, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"Expected w_max to be a float or an array of floats, got {w!r}") from exc
+    arr = w_max_array(w)
     if arr.ndim == 0:
         return float(arr)
     return _tuples(arr.tolist())
