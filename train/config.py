@@ -20,7 +20,7 @@ from safe_joint_env.train.seeds import (
     TUNING_SEEDS,
 )
 
-from safe_joint_env.wrappers.settings import PROJECTIONS, ShieldConfig
+from safe_joint_env.wrappers.settings import PROJECTIONS, ShieldConfig, check_penalty
 
 __all__ = [
     "ALGOS",
@@ -373,19 +373,7 @@ def check_intervention_penalty(value: Any) -> float:
     The weight ``k`` of the shields' reward term ``-k * shield_correction**2``
     (``JointLimitShield(intervention_penalty=k)``): a finite number ``>= 0``.
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(
-            f"Expected shield_intervention_penalty to be a number >= 0, got {value!r}"
-        )
-    try:
-        value = float(value)
-    except OverflowError:  # an int beyond float's range
-        value = math.inf
-    if not (math.isfinite(value) and value >= 0):
-        raise ConfigError(
-            f"Expected shield_intervention_penalty to be finite and >= 0, got {value!r}"
-        )
-    return float(value)
+    return check_penalty(value, "shield_intervention_penalty", ConfigError, (int, float))
 
 
 def import_gym_packages(modules: Sequence[str]) -> None:

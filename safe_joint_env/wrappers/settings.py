@@ -28,6 +28,7 @@ __all__ = [
     "InvalidActionMode",
     "Projection",
     "ShieldConfig",
+    "check_penalty",
     "config_from",
 ]
 
@@ -90,15 +91,7 @@ class ShieldConfig:
             if not isinstance(value, str) or value not in allowed:
                 raise SafeJointError(f"Expected {name} to be one of {allowed}, got {value!r}")
         object.__setattr__(self, "w_max", _w_max_value(self.w_max))
-        k = self.intervention_penalty
-        if isinstance(k, bool) or not isinstance(k, (int, float, np.integer, np.floating)):
-            raise SafeJointError(f"Expected intervention_penalty to be a number >= 0, got {k!r}")
-        try:
-            k = float(k)
-        except OverflowError:  # an int beyond float's range
-            k = math.inf
-        if not (math.isfinite(k) and k >= 0):
-            raise SafeJointError(f"Expected intervention_penalty to be finite and >= 0, got {k!r}")
+        k = check_penalty(self.intervention_penalty)
         object.__setattr__(self, "intervention_penalty", k)
 
     def replace(self, **changes: Any) -> ShieldConfig:
@@ -114,6 +107,28 @@ class ShieldConfig:
     def scale(self) -> bool:
         """Whether the projection is ``"scale"``."""
         return self.projection == "scale"
+
+
+def check_penalty(
+    value: Any,
+    name: str = "intervention_penalty",
+    error: type[Exception] = SafeJointError,
+    types: tuple[type, ...] = (int, float, np.integer, np.floating),
+) -> float:
+    """An intervention penalty as a float: a finite number ``>= 0`` of ``types``.
+
+    Raises:
+        error: naming ``name`` and the value (an int beyond float's range is infinite).
+    """
+    if isinstance(value, bool) or not isinstance(value, types):
+        raise error(f"Expected {name} to be a number >= 0, got {value!r}")
+    try:
+        k = float(value)
+    except OverflowError:
+        k = math.inf
+    if not (math.isfinite(k) and k >= 0):
+        raise error(f"Expected {name} to be finite and >= 0, got {k!r}")
+    return k
 
 
 def _w_max_value(w: ArrayLike) -> Any:
