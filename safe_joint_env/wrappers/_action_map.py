@@ -11,7 +11,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from safe_joint_env.limits import JointLimits
 
-__all__ = ["ROUND_TRIP_RTOL", "ActionMap", "LinearActionMap", "check_real", "env_action_maps"]
+__all__ = [
+    "ACTION_MODES",
+    "ROUND_TRIP_RTOL",
+    "ActionMap",
+    "LinearActionMap",
+    "ModeActionMap",
+    "check_real",
+    "env_action_maps",
+]
 
 
 def check_real(x: Any, who: str, name: str = "action") -> Any:
@@ -62,6 +70,89 @@ class LinearActionMap:
     def to_action(self, acc: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commanded acceleration, rad/s^2 -> action (agent units)."""
         return acc * self._inv + self.center
+
+
+#: The action modes of `ModeActionMap` (and of this project's envs).
+ACTION_MODES: tuple[str, ...] = ("acceleration", "joint_target", "joint_delta", "joint_velocity")
+
+
+class ModeActionMap:
+    """An env's action mode: ``acc = slope * action + offset(q, dq)``, per joint.
+
+    The map this project's envs apply and hand to the shield (their ``action_to_acc``
+    and ``acc_to_action`` evaluate it at the state of the step about to be taken).
+    Shapes ``(..., n)``: batches of states work (the vector shield).
+
+    Modes:
+        ``"acceleration"``: ``acc = action * ddq_max`` (`LinearActionMap` on
+        ``Box(-1, 1)``; the state is not read).
+        ``"joint_target"``: ``q_target = mid + action * half`` over each range, tracked by
+        the PD law ``acc = kp (q_target - q) - kd dq`` (kp in 1/s^2, kd in 1/s).
+        ``"joint_delta"``: ``q_target = q + action * target_delta * dq_max``, same PD law.
+        ``"joint_velocity"``: ``dq_target = action * dq_max`` tracked by
+        ``acc = ddq_max (action - dq / dq_max)`` (time constant ``dq_max / ddq_max``).
+
+    Args:
+        mode: One of `ACTION_MODES`.
+        ddq_max, dq_max: Limits, (n,), rad/s^2 and rad/s.
+        mid, half: Middle and half-width of each joint's (finite) range, (n,), rad.
+        kp, kd: PD gains, (n,) (the PD modes).
+        target_delta: Largest target step per action in ``"joint_delta"``, s at ``dq_max``.
+    """
+
+    def __init__(
+        self,
+        mode: str,
+        ddq_max: NDArray[np.float64],
+        dq_max: NDArray[np.float64],
+        mid: NDArray[np.float64],
+        half: NDArray[np.float64],
+        kp: NDArray[np.float64],
+        kd: NDArray[np.float64],
+        target_delta: float,
+    ) -> None:
+        if mode not in ACTION_MODES:
+            raise ValueError(f"Expected action_mode to be one of {ACTION_MODES}, got {mode!r}")
+        self.mode = mode
+        self.ddq_max = ddq_max
+        self.inv_dq = 1.0 / dq_max
+        self.mid = mid
+        self.kp, self.kd = kp, kd
+        if mode == "joint_velocity":
+            self.slope = ddq_max.copy()
+        elif mode == "joint_target":
+            self.slope = kp * half
+        else:
+            self.slope = kp * (target_delta * dq_max)
+
+    @property
+    def state_dependent(self) -> bool:
+        """True in the PD and velocity modes: the map depends on ``(q, dq)``."""
+        return self.mode != "acceleration"
+
+    def offset(self, q: ArrayLike, dq: ArrayLike) -> NDArray[np.float64] | float:
+        """``acc - slope * action`` at ``(q, dq)`` (0 in acceleration mode)."""
+        if self.mode == "acceleration":
+            return 0.0
+        if self.mode == "joint_velocity":
+            return -self.ddq_max * (np.asarray(dq, dtype=np.float64) * self.inv_dq)
+        if self.mode == "joint_target":
+            return self.kp * (self.mid - np.asarray(q)) - self.kd * np.asarray(dq)
+        return -self.kd * np.asarray(dq, dtype=np.float64)
+
+    def to_acc(self, action: ArrayLike, q: ArrayLike, dq: ArrayLike) -> NDArray[np.float64]:
+        """The acceleration (rad/s^2) that ``action`` commands at ``(q, dq)``."""
+        a = np.asarray(action, dtype=np.float64)
+        if self.mode == "acceleration":
+            return a * self.ddq_max
+        return self.slope * a + self.offset(q, dq)
+
+    def to_action(self, acc: ArrayLike, q: ArrayLike, dq: ArrayLike) -> NDArray[np.float64]:
+        """The action that commands ``acc`` (rad/s^2) at ``(q, dq)``: the inverse map."""
+        x = np.asarray(acc, dtype=np.float64)
+        if self.mode == "acceleration":
+            return x / self.ddq_max
+        return (x - self.offset(q, dq)) / self.slope
 
 
 #: Round-trip tolerance of custom action maps, relative to ddq_max.

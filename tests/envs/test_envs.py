@@ -291,8 +291,8 @@ def test_compiled_torque_substeps_equal_the_python_loop(model_error):
         make("SafeJoint/PandaReach-v0", dynamics="torque", model_error=model_error).unwrapped
         for _ in range(2)
     )
-    assert a._compiled_substeps
-    b._compiled_substeps = False
+    assert a._physics.compiled
+    b._physics.compiled = False
     a.reset(seed=3)
     b.reset(seed=3)
     rng = np.random.default_rng(0)
@@ -319,7 +319,7 @@ def test_torque_instability_terminates_with_flag_not_silent_reset(
     monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the working directory
     env = JointLimitMonitor(make("SafeJoint/PlanarReach-v0", dynamics="torque", action_limit=1e12))
     u = env.unwrapped
-    u._compiled_substeps = compiled and u._compiled_substeps
+    u._physics.compiled = compiled and u._physics.compiled
     env.reset(seed=0)
     for _ in range(3):  # away from t = 0 and from the default pose
         _, _, term, _, info = env.step(np.full(3, 0.5))

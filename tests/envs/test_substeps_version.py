@@ -40,7 +40,7 @@ def test_unsupported_major_version_falls_back_to_the_python_loop(monkeypatch, re
     assert mod.exact_substeps is None and mod.inverse_substeps is None
     assert "mujoco 4.0.0 is not major version 3" in mod.REASON
     env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque").unwrapped
-    assert env._compiled_substeps is False  # the Python loop computes the torque mode
+    assert env._physics.compiled is False  # the Python loop computes the torque mode
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.full(env.n_joints, 0.3))
     assert np.isfinite(info["acc_error_max"]).all()

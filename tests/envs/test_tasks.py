@@ -7,7 +7,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym
 import numpy as np
 import pytest
-from safe_joint_env.envs.reach import NEAR_LIMIT_BAND, _contacts, _in_self_collision
+from safe_joint_env.envs._task import NEAR_LIMIT_BAND, contacts, in_self_collision
 
 from safe_joint_env import (
     AccelerationDisturbance,
@@ -146,7 +146,7 @@ def test_success_any_and_terminate_on_success():
         assert info["is_success_any"] == any(seen)
     assert seen == [False] * 4 + [True] + [False] * 3 and not info["is_success"]
     env.reset(seed=0)
-    assert u._ever_success is False
+    assert u._task.ever_success is False
     stop = make("SafeJoint/SingleJoint-v0", terminate_on_success=True)
     stop.reset(seed=0, options={"q0": [0.3], "dq0": [0.0], "target_q": [0.3]})
     _, _, term, _, info = stop.step(np.zeros(1))
@@ -243,7 +243,7 @@ def test_panda_targets_above_the_table_and_free_of_self_collision():
     for s in range(100):
         _, info = env.reset(seed=s)
         assert u.target[2] >= 0.05
-        hits = [c for c in _contacts(u.model, u._qadr, info["target_q"]) if pairs[c]]
+        hits = [c for c in contacts(u.model, u._qadr, info["target_q"]) if pairs[c]]
         assert not hits
     # The filter is not vacuous: folded configurations are caught.
     rng = np.random.default_rng(0)
@@ -251,7 +251,7 @@ def test_panda_targets_above_the_table_and_free_of_self_collision():
     caught = 0
     for _ in range(300):
         q = rng.uniform(lim.q_min, lim.q_max)
-        caught += any(pairs[c] for c in _contacts(u.model, u._qadr, q))
+        caught += any(pairs[c] for c in contacts(u.model, u._qadr, q))
     assert 0.02 < caught / 300 < 0.3
 
 
@@ -512,7 +512,7 @@ def test_the_reused_collision_query_equals_a_fresh_one():
     seen = 0
     for _ in range(400):
         q = rng.uniform(lim.q_min, lim.q_max)
-        fresh = any(pairs[c] for c in _contacts(u.model, u._qadr, q))
-        assert _in_self_collision(u.model, pairs, u._qadr, q, scratch) == fresh
+        fresh = any(pairs[c] for c in contacts(u.model, u._qadr, q))
+        assert in_self_collision(u.model, pairs, u._qadr, q, scratch) == fresh
         seen += fresh
     assert seen > 10  # colliding queries were among them
