@@ -34,6 +34,7 @@ __all__ = [
     "Projector",
     "ShieldResult",
     "ShieldStep",
+    "StepArrays",
     "acc_bounds",
     "acc_bounds_detail",
     "is_viable",
@@ -638,6 +639,21 @@ class ShieldStep(NamedTuple):
     invalid: bool
 
 
+class StepArrays(NamedTuple):
+    """The arrays of one `Projector.step` (`Projector.last_all`), copies of shape (n,).
+
+    Accelerations in rad/s^2: ``proposed`` (the agent's), ``applied``, the box ``lower``
+    and ``upper``; ``active_lower``/``active_upper``: the `Constraint` codes (int8).
+    """
+
+    proposed: NDArray[np.float64]
+    applied: NDArray[np.float64]
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    active_lower: NDArray[np.int8]
+    active_upper: NDArray[np.int8]
+
+
 class ShieldResult(NamedTuple):
     """The shield's result for m states (`Projector.__call__`).
 
@@ -688,7 +704,9 @@ class Projector:
         (True, True)
     """
 
-    __slots__ = ("_bounds", "_brake", "_center", "_flag", "_half", "_scale", "_views", "_work")
+    __slots__ = (
+        "_action", "_bounds", "_brake", "_center", "_flag", "_half", "_scale", "_views", "_work",
+    )  # fmt: skip
 
     def __init__(
         self,
@@ -725,6 +743,7 @@ class Projector:
         self._flag = _kernel.method_flag(bounds.method)
         self._work = _shield_work(bounds, c, h, self._scale, self._brake)
         self._views = _work_views(self._work, n)
+        self._action = self._views[_kernel.OUT_ACTION]
 
     @property
     def bounds(self) -> AccelerationBounds:
@@ -752,7 +771,20 @@ class Projector:
         r = _kernel.shield_step(q, dq, action, self._work, self._flag)
         if r[0] and (r[0] > 1 or not r[5] or self._brake):  # a non-finite state
             self._bounds(q, dq)  # raises the StateError naming the joint and value
-        return ShieldStep(self._views[_kernel.OUT_ACTION].copy(), *r[1:])
+        # tuple.__new__ skips the NamedTuple's Python-level __new__ (a per-step cost)
+        return _new_tuple(ShieldStep, (self._action.copy(), r[1], r[2], r[3], r[4], r[5]))
+
+    def last_all(self) -> StepArrays:
+        """Copies of every array of the last `step` (one copy of the kernel's rows)."""
+        o = self._views.copy()
+        return StepArrays(
+            o[_kernel.OUT_PROPOSED],
+            o[_kernel.OUT_APPLIED],
+            o[_kernel.OUT_LOWER],
+            o[_kernel.OUT_UPPER],
+            o[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
+            o[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
+        )
 
     def last(self, field: str) -> NDArray[np.float64]:
         """A copy of ``field`` (a `ShieldResult` array name) of the last `step`, (n,)."""
@@ -811,6 +843,8 @@ class Projector:
     def __repr__(self) -> str:
         return f"Projector({self._bounds!r}, scale={self._scale}, brake={self._brake})"
 
+
+_new_tuple = tuple.__new__
 
 #: `Projector.last` fields and their ``_kernel.OUT_*`` rows.
 _STEP_ROWS = {

@@ -267,17 +267,18 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         applied_action, r = self._project(action)
         extra = None if self._lean else self._full_info(applied_action, r)
         obs, reward, terminated, truncated, info = self.env.step(applied_action)
+        _, corr, intervened, viable, recovery, invalid = r
         if extra is None:
             info["shield_action_applied"] = applied_action
-            info["shield_intervened"] = r.intervened
-            info["shield_correction"] = r.correction
-            info["shield_viable"] = r.viable
-            info["shield_recovery"] = r.recovery
-            info["shield_invalid_action"] = r.invalid
+            info["shield_intervened"] = intervened
+            info["shield_correction"] = corr
+            info["shield_viable"] = viable
+            info["shield_recovery"] = recovery
+            info["shield_invalid_action"] = invalid
         else:
             info.update(extra)
         k = self.intervention_penalty
-        penalty = k * r.correction * r.correction if k else 0.0
+        penalty = k * corr * corr if k else 0.0
         info["shield_penalty"] = penalty
         info[REWARD_TASK] = reward
         if self._check_state:
@@ -401,15 +402,15 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         )
 
     def _full_info(self, applied_action: NDArray[np.float64], r: ShieldStep) -> dict[str, Any]:
-        last = self._projector.last
+        o = self._projector.last_all()
         return {
-            "shield_acc_proposed": last("proposed"),
-            "shield_acc_applied": last("applied"),
-            "shield_lower": last("lower"),
-            "shield_upper": last("upper"),
+            "shield_acc_proposed": o.proposed,
+            "shield_acc_applied": o.applied,
+            "shield_lower": o.lower,
+            "shield_upper": o.upper,
             "shield_action_applied": applied_action,
-            "shield_active_lower": last("active_lower"),
-            "shield_active_upper": last("active_upper"),
+            "shield_active_lower": o.active_lower,
+            "shield_active_upper": o.active_upper,
             "shield_intervened": r.intervened,
             "shield_correction": r.correction,
             "shield_viable": r.viable,
