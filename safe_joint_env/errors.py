@@ -14,6 +14,7 @@ from gymnasium.error import DependencyNotInstalled
 __all__ = [
     "DisturbanceError",
     "ExtraNotInstalled",
+    "Float32LimitWarning",
     "JointLimitsError",
     "PaperRecoveryWarning",
     "SafeJointError",
@@ -35,6 +36,15 @@ class StateError(SafeJointError):
 
 class DisturbanceError(SafeJointError):
     """Disturbance bound that is negative, malformed or past the admissible maximum."""
+
+
+class Float32LimitWarning(UserWarning):
+    """A float32 shield got a ``ddq_max`` that float32 does not represent.
+
+    At the kernel's very edge its braking end is then the float32 just below
+    ``ddq_max``, a hair weaker than the exact one (``command_slack``). Give float32
+    values (e.g. ``np.float32(0.9)``) to remove the case.
+    """
 
 
 class PaperRecoveryWarning(UserWarning):

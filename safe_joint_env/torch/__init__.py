@@ -2,8 +2,8 @@
 
 ``import safe_joint_env`` never imports torch; this subpackage does. See docs/torch.md.
 
-- `AccelerationBounds`: the box (Alg. 3-4 or Eq. 2) on any device, float32
-  certified by a running error analysis or float64 equal to the numpy path.
+- `AccelerationBounds`: the box (Alg. 3-4 or Eq. 2) on any device; float32 sound by
+  construction (float64 evaluation rounded inward) or float64 equal to the numpy path.
 - `TorchDoubleIntegratorEnv`: a reference batched double-integrator reach env.
 - `TorchJointLimitShield`: a vector-env wrapper that shields batched torch envs.
 """

@@ -1,12 +1,14 @@
-"""The acceleration box in torch: any device, batched, float32-certified."""
+"""The acceleration box in torch: any device, batched, float32 sound by construction."""
 
 from __future__ import annotations
 
 import builtins
+import functools
 import itertools
 import math
 import sys
 import types
+import warnings
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -14,9 +16,9 @@ import torch
 
 from safe_joint_env import _formulas
 from safe_joint_env import bounds as _np_bounds
-from safe_joint_env.errors import SafeJointError, StateError
+from safe_joint_env.errors import Float32LimitWarning, SafeJointError, StateError
 from safe_joint_env.limits import JointLimits
-from safe_joint_env.torch._ops import TORCH, ErrorOps, Tracked
+from safe_joint_env.torch._ops import TORCH
 
 __all__ = ["AccelerationBounds", "Box", "BoxDetail", "instantiate"]
 
@@ -31,7 +33,7 @@ _BOUND_MODULES = itertools.count()
 def instantiate(xp: Any) -> Any:
     """The kernel's generic per-joint definitions bound to the elementwise ops of ``xp``.
 
-    ``xp`` is `TORCH` or an `ErrorOps`; the definitions are
+    ``xp`` is `TORCH` (or another namespace of the same functions); the definitions are
     `safe_joint_env._formulas`' (one source of truth for every backend).
 
     Like ``_formulas.instantiate``, but the bound functions' globals are those of a real
@@ -52,6 +54,12 @@ def instantiate(xp: Any) -> Any:
         setattr(mod, fn.__name__, bound)
         out[fn.__name__] = bound
     return types.SimpleNamespace(**out)
+
+
+@functools.cache
+def _torch_formulas() -> Any:
+    """The definitions bound to `TORCH`, once per process (every object shares them)."""
+    return instantiate(TORCH)
 
 
 def _joint_box(ns: Any, q: Any, dq: Any, p: list[Any], dt: float, inv_dt: float, naive: bool):
@@ -93,11 +101,72 @@ class BoxDetail(NamedTuple):
     certified: torch.Tensor
 
 
-def _round_up_f32(err64: np.ndarray) -> np.ndarray:
-    """float32 values >= the float64 errors ``err64``."""
-    e32 = err64.astype(np.float32)
-    low = e32.astype(np.float64) < err64
-    return np.where(low, np.nextafter(e32, np.float32(np.inf)), e32)
+def _to_f32(x: torch.Tensor, up: bool) -> torch.Tensor:
+    """float64 ``x`` rounded to float32 upward (``up``) or downward: never past ``x``."""
+    f = x.to(torch.float32)
+    back = f.to(torch.float64)
+    if up:
+        return torch.where(back < x, torch.nextafter(f, torch.full_like(f, math.inf)), f)
+    return torch.where(back > x, torch.nextafter(f, torch.full_like(f, -math.inf)), f)
+
+
+def _f32_below(x: np.ndarray) -> np.ndarray:
+    """The largest float32 values <= the float64 values ``x`` (as float64)."""
+    f = x.astype(np.float32)
+    f = np.where(f.astype(np.float64) > x, np.nextafter(f, np.float32(-np.inf)), f)
+    return f.astype(np.float64)
+
+
+#: Unit roundoff of float32.
+_U32 = 2.0**-24
+#: Eight units of float64 roundoff: the rounding of a few float64 operations.
+_U64_8 = 8.0 * 2.0**-53
+
+
+def _sim_margins(
+    ref: _np_bounds.AccelerationBounds, bound: str
+) -> tuple[JointLimits, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Limits tightened to cover a float32 simulator's rounding of one step.
+
+    The simulator covered: the exact zero-order hold ``q1 = q + dt dq + dt^2 g / 2``,
+    ``dq1 = dq + dt g`` evaluated in float32 (``g`` = command + disturbance, the command
+    through the action map's float32 round trip). One step's end state is then within
+    ``rho_q = 3u (Q + dt V + dt^2 G / 2) + dt^2 d_g / 2`` and ``rho_v = 2u (V + dt G) + dt
+    d_g`` of the exact one (``u = 2^-24``, ``Q`` the largest finite ``|q_min|, |q_max|``
+    plus ``dt V``, ``V = dq_max``, ``G = ddq_max + w_max``, ``d_g = 4u G`` the command's
+    and the disturbance's rounding). The position limits move inward by ``4 rho_q`` and
+    ``dq_max`` by ``4 rho_v``; where that lowers ``max_disturbance`` below ``w_max``, the
+    difference joins ``d_g``.
+
+    Returns:
+        ``(tightened limits, w_max for them, (position margin, velocity margin))``.
+    """
+    lim, dt, w = ref.limits, ref.dt, ref.w_max
+    fin = np.maximum(
+        np.where(np.isfinite(lim.q_min), np.abs(lim.q_min), 0.0),
+        np.where(np.isfinite(lim.q_max), np.abs(lim.q_max), 0.0),
+    )
+    v, g = lim.dq_max, lim.ddq_max + w
+    q_scale = fin + dt * v
+    d_g = 4.0 * _U32 * g
+    w_eff = w
+    for _ in range(3):  # the margins lower max_disturbance a little: settle the excess
+        rho_q = 3.0 * _U32 * (q_scale + dt * v + 0.5 * dt * dt * g) + 0.5 * dt * dt * d_g
+        rho_v = 2.0 * _U32 * (v + dt * g) + dt * d_g
+        e_q, e_v = 4.0 * rho_q, 4.0 * rho_v
+        if ((lim.q_max - lim.q_min) <= 4.0 * e_q).any() or (lim.dq_max <= 4.0 * e_v).any():
+            raise SafeJointError(
+                "Expected limits wide enough for a float32 simulator's rounding "
+                f"(position margin {e_q.max():.3g} rad, velocity margin {e_v.max():.3g} rad/s): "
+                "use sim_dtype=torch.float64 or None"
+            )
+        tight = JointLimits(
+            lim.q_min + e_q, lim.q_max - e_q, lim.dq_max - e_v, lim.ddq_max, names=lim.names
+        )
+        cap = _np_bounds.max_disturbance(tight, dt, bound=bound)  # type: ignore[arg-type]
+        w_eff = np.minimum(w, cap)
+        d_g = 4.0 * _U32 * g + (w - w_eff)
+    return tight, w_eff, (e_q, e_v)
 
 
 class AccelerationBounds:
@@ -111,23 +180,28 @@ class AccelerationBounds:
 
     **float64**: the same numbers as the numpy path (to 1e-12 ddq_max).
 
-    **float32 (certified)**: the formulas are evaluated with a running error analysis
-    (`safe_joint_env.torch._ops`) that bounds, for every side of the box, the
-    distance ``e`` of the float32 value to the exact real value of the same formula
-    (state as given, limits and dt as the numpy path has them in float64). Each side
-    is then moved inward by its bound, with directed rounding:
-    ``lower = up(lower32 + e_lo)``, ``upper = down(upper32 - e_hi)``. Wherever this
-    box is non-empty (``certified``), it lies inside the exact box: no command in it
-    is unsafe. Where the exact box is narrower than the two error bounds together
-    (only within a few float32 ulps of the kernel's edge, where the exact box shrinks
-    to a point), the box collapses to the tightened side with the smaller error (the
-    exact side when one side is a representable ``+-ddq_max``) and ``certified`` is
-    False; it is then within its error bound of the exact box.
+    **float32 (sound, the default)**: the box is computed in float64 from the state as
+    given (a float32 state converts exactly; a float64 state is not rounded) and then
+    rounded inward to float32: ``lower = up32(lower64 + m)``, ``upper = down32(upper64 -
+    m)``, inside ``+-ddq32`` (the largest float32 not above ``ddq_max``), with ``m`` the
+    float64 kernel's own crossing tolerance plus the rounding of the step terms
+    (``ctol + 2^-45 (|q| / dt^2 + |dq| / dt)``). Where that box is non-empty
+    (``certified``), every command in it is exactly safe (docs/guarantees.md). At the
+    kernel's edge the exact box shrinks to a point at its braking end ``+-ddq_max``;
+    there (``certified`` False, still viable) the box is that end, ``+-ddq32``.
+    Outside the kernel the box is the float32 neighbour of the float64 recovery command
+    that breaks no limit the float64 command keeps.
 
-    A float64 state given to a float32 object is rounded to float32 and that
-    rounding enters the error analysis, so the guarantee holds for the float64 state.
-    A float32 state is taken as exact: the rounding of the simulator that produced it
-    is the simulator's.
+    One case cannot be exact in float32: ``ddq_max`` that float32 does not represent
+    (e.g. 0.9) at the very edge, where the exact box is narrower than one float32 step
+    and holds no float32 value. The braking end ``ddq32`` then brakes weaker by
+    ``ddq_max - ddq32`` (at most ``2^-24 ddq_max``), which a braking arc turns into at
+    most `command_slack` of position; a float32 object warns (`Float32LimitWarning`)
+    when a ``ddq_max`` is not a float32 value. Limits that are float32 values (e.g.
+    ``ddq_max = 10``, or ``np.float32(0.9)``) have no such case.
+
+    ``certify=False`` evaluates the formulas in float32 directly: faster, but not safe
+    by construction (a box may exceed the exact one by rounding).
 
     Non-finite states give NaN boxes (no check, which would synchronise); call
     `check_state` to raise a [`StateError`][safe_joint_env.errors.StateError] naming the joint.
@@ -143,11 +217,16 @@ class AccelerationBounds:
         dtype: ``torch.float32`` (certified) or ``torch.float64``.
         recovery: The box outside the kernel, as for the numpy path: ``"safe"``
             (default) or ``"paper"`` (Alg. 4 verbatim).
-        certify: Tighten the box by the running error analysis (default: True for
-            float32, False for float64, whose boxes then equal the numpy path's). False
-            for float32 is faster but not safe by construction (a box may exceed the
-            exact one by rounding); True for float64 makes float64 safe by
-            construction too (the tightening is ~1e-16 relative to the terms' magnitudes).
+        sim_dtype: The precision the simulator integrates the state in. ``torch.float32``
+            covers its rounding of one step: the position limits move inward by
+            `sim_margin` (about ``2^-20`` of the largest limit; the velocity limit
+            likewise), so that a float32 zero-order-hold simulator's recorded states
+            never leave the limits (the default of `TorchJointLimitShield` for a float32
+            env). None (default) or float64: commands applied exactly.
+        certify: Sound evaluation (default True for float32, False for float64, whose
+            boxes then equal the numpy path's). True for float64 moves the numpy box
+            inward by the same margin (no rounding); False for float32 is the plain
+            float32 evaluation.
 
     Raises:
         TypeError: ``limits`` not a JointLimits, ``dt`` not a number, ``dtype`` not
@@ -178,6 +257,7 @@ class AccelerationBounds:
         dtype: torch.dtype = torch.float32,
         recovery: str = "safe",
         certify: bool | None = None,
+        sim_dtype: torch.dtype | None = None,
     ) -> None:
         # The numpy object validates everything once (same messages as the numpy path);
         # kernel_params builds the same parameter rows (one source for the slacks too).
@@ -191,6 +271,22 @@ class AccelerationBounds:
         )
         if dtype not in (torch.float32, torch.float64):
             raise TypeError(f"Expected dtype to be torch.float32 or torch.float64, got {dtype}")
+        if sim_dtype not in (None, torch.float32, torch.float64):
+            raise TypeError(
+                f"Expected sim_dtype to be None, torch.float32 or torch.float64, got {sim_dtype}"
+            )
+        self._sim_dtype = sim_dtype
+        self._sim_margin = (np.zeros(limits.n), np.zeros(limits.n))
+        if sim_dtype == torch.float32:
+            tight, w_eff, self._sim_margin = _sim_margins(ref, bound)
+            ref = _np_bounds.AccelerationBounds(
+                tight,
+                ref.dt,
+                w_eff,
+                method,
+                bound=bound,
+                recovery=recovery,  # type: ignore[arg-type]
+            )
         self._ref = ref
         self._limits = limits
         self._dt = ref.dt
@@ -202,31 +298,44 @@ class AccelerationBounds:
         self._device = torch.device("cpu") if device is None else torch.device(device)
         self._certify = dtype == torch.float32 if certify is None else bool(certify)
         p64 = self._params64(ref)
-        if dtype == torch.float32:
-            self._check_f32_range(p64)
+        if dtype == torch.float32 and not self._certify:
+            self._check_f32_range(p64)  # the plain float32 graph (the sound one is float64)
         self._p = torch.as_tensor(p64, dtype=dtype, device=self._device)
         self._rows = [self._p[k] for k in range(p64.shape[0])]
-        self._ns = instantiate(TORCH)
+        self._ns = _torch_formulas()
+        f = _formulas
+        ddq = p64[f.P_DDQMAX]
+        # The largest command the box may return: ddq_max itself, or in float32 the
+        # largest float32 not above it (== ddq_max when float32 represents it).
+        a_out = _f32_below(ddq) if dtype == torch.float32 else ddq
+        self._command_slack = self._slack_of(ref, a_out)
+        if dtype == torch.float32 and self._certify and (a_out < ddq).any():
+            j = int(np.flatnonzero(a_out < ddq)[0])
+            warnings.warn(
+                f"ddq_max={float(ddq[j])!r} of {limits.label(j)} is not a float32 value: at the "
+                f"kernel's edge the float32 braking command {float(a_out[j])!r} may leave "
+                f"the limits by up to command_slack={self._command_slack[j]:.3g} rad "
+                "(pass float32 limits, e.g. np.float32(0.9), to remove this case)",
+                Float32LimitWarning,
+                stacklevel=2,
+            )
         if self._certify:
-            if dtype == torch.float32:
-                p32 = p64.astype(np.float32)
-                with np.errstate(invalid="ignore"):
-                    err = np.where(np.isinf(p64), 0.0, np.abs(p64 - p32.astype(np.float64)))
-                err = _round_up_f32(err)
-                d32 = p32[_formulas.P_DDQMAX]
-                ddq_in = np.where(
-                    d32 > p64[_formulas.P_DDQMAX], np.nextafter(d32, np.float32(0)), d32
-                )
-            else:  # float64 parameters are the numpy path's, exactly
-                err = np.zeros_like(p64)
-                ddq_in = p64[_formulas.P_DDQMAX]
-            self._e = torch.as_tensor(err, dtype=dtype, device=self._device)
-            self._xp = ErrorOps(dtype)
-            self._ns_err = instantiate(self._xp)
-            self._tracked_rows = [
-                Tracked(self._p[k], self._e[k], self._xp) for k in range(p64.shape[0])
-            ]
-            self._ddq_in = torch.as_tensor(ddq_in, dtype=dtype, device=self._device)
+            dev, f64 = self._device, torch.float64
+            self._rows64 = [torch.as_tensor(r, dtype=f64, device=dev) for r in p64]
+            # The inward margin of the float64 box: ctol (crossings of the raw sides
+            # and the kernel's slack, Guarantee 4 of docs/guarantees.md) plus the
+            # rounding of the step terms of states far from the origin.
+            self._ctol = self._rows64[f.P_CTOL]
+            self._k_q = 2.0 * f.KERNEL_SLACK / (self._dt * self._dt)
+            self._k_dq = 2.0 * f.KERNEL_SLACK / self._dt
+            self._a64 = self._rows64[f.P_DDQMAX]
+            self._a_out = torch.as_tensor(a_out, dtype=f64, device=dev)
+            lim64 = ref.limits
+            q_scale = np.maximum(
+                np.where(np.isfinite(lim64.q_min), np.abs(lim64.q_min), 0.0),
+                np.where(np.isfinite(lim64.q_max), np.abs(lim64.q_max), 0.0),
+            )
+            self._q_scale = torch.as_tensor(q_scale, dtype=f64, device=dev)
         self._inf = torch.tensor(math.inf, dtype=dtype, device=self._device)
 
     # ---------------------------------------------------------------- properties
@@ -266,6 +375,36 @@ class AccelerationBounds:
         return self._certify
 
     @property
+    def sim_margin(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(position, velocity)`` margins (rad, rad/s, (n,)) the limits were tightened by.
+
+        Zero unless ``sim_dtype=torch.float32`` (see `AccelerationBounds`).
+        """
+        return self._sim_margin
+
+    @property
+    def command_slack(self) -> np.ndarray:
+        """Largest position excess (rad, (n,)) float32 commands can add, 0 where none.
+
+        Nonzero only for a float32 object whose ``ddq_max`` float32 does not represent:
+        braking from ``dq_max`` with ``ddq32 - w_max`` instead of ``ddq_max - w_max``
+        stops ``dq_max^2 d / (2 (b - d) b)`` later (``b = ddq_max - w_max``, ``d =
+        ddq_max - ddq32``), doubled to cover the discrete steps. Read-only.
+        """
+        return self._command_slack
+
+    @staticmethod
+    def _slack_of(ref: _np_bounds.AccelerationBounds, a_out: np.ndarray) -> np.ndarray:
+        lim = ref.limits
+        d = lim.ddq_max - a_out
+        b = lim.ddq_max - ref.w_max
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slack = np.where(d > 0.0, lim.dq_max**2 * d / ((b - d) * b), 0.0)
+        slack = np.asarray(slack, dtype=np.float64)
+        slack.flags.writeable = False
+        return slack
+
+    @property
     def numpy_bounds(self) -> _np_bounds.AccelerationBounds:
         """The numpy/numba counterpart (same limits, dt, w_max, method, bound)."""
         return self._ref
@@ -303,7 +442,7 @@ class AccelerationBounds:
                 "use dtype=torch.float64"
             )
 
-    def _state(self, x: Any, name: str) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _state(self, x: Any, name: str) -> torch.Tensor:
         if not isinstance(x, torch.Tensor):
             raise TypeError(f"Expected {name} to be a torch.Tensor, got {type(x).__name__}")
         n = self._limits.n
@@ -315,28 +454,19 @@ class AccelerationBounds:
             raise ValueError(
                 f"Expected {name} on device {self._device} (the bounds' device), got {x.device}"
             )
-        if x.dtype == self._dtype:
-            return x, None
-        v = x.to(self._dtype)
-        if self._certify and x.dtype == torch.float64:
-            # The state's rounding to float32 is part of the error analysis.
-            e = (x - v.to(torch.float64)).abs().to(torch.float32)
-            e = e * self._xp.c.grow + self._xp.c.eta
-            return v, e
-        return v, None
+        return x
 
-    def _states(self, q: Any, dq: Any) -> tuple[Any, Any, Any, Any]:
-        qv, qe = self._state(q, "q")
-        dqv, dqe = self._state(dq, "dq")
+    def _states(self, q: Any, dq: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        qv, dqv = self._state(q, "q"), self._state(dq, "dq")
         if dqv.shape != qv.shape:
             raise StateError(
                 f"Expected dq to have the shape of q {tuple(qv.shape)}, got {tuple(dqv.shape)}"
             )
-        return qv, qe, dqv, dqe
+        return qv, dqv
 
     def check_state(self, q: torch.Tensor, dq: torch.Tensor) -> None:
         """Raise [`StateError`][safe_joint_env.errors.StateError] for a non-finite entry (synchronises)."""
-        qv, _, dqv, _ = self._states(q, dq)
+        qv, dqv = self._states(q, dq)
         for name, x in (("q", qv), ("dq", dqv)):
             bad = ~torch.isfinite(x)
             if bool(bad.any()):
@@ -349,87 +479,100 @@ class AccelerationBounds:
                 )
 
     # --------------------------------------------------------------- evaluation
-    def _evaluate(self, q: torch.Tensor, qe: Any, dq: torch.Tensor, dqe: Any) -> BoxDetail:
+    def _evaluate(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:
         if not self._certify:
+            qv, dqv = q.to(self._dtype), dq.to(self._dtype)
             lo, hi, viable = _joint_box(
-                self._ns, q, dq, self._rows, self._dt, self._inv_dt, self._naive
+                self._ns, qv, dqv, self._rows, self._dt, self._inv_dt, self._naive
             )
             return BoxDetail(lo, hi, viable, torch.ones_like(viable))
-        lo, hi, viable = self._tracked(q, qe, dq, dqe)
-        lo_c, hi_c = self._tighten(lo), self._tighten(hi, down=True)
-        cert = lo_c <= hi_c
-        # Empty after tightening: the exact box is thinner than the error; keep the side
-        # with the smaller error (exact when it is 0), inside the inward-rounded +-ddq_max.
-        pick = torch.where(lo.e <= hi.e, lo_c, hi_c)
-        if not self._naive:
-            # A state that may be in the kernel: Alg. 3's raw sides, tightened (before
-            # the kernel formula's collapse and recovery, whose switching would spread
-            # the rounding of the kernel test onto both sides).
-            lo3, hi3 = self._raw_sides(q, qe, dq, dqe)
-            lo3_c, hi3_c = self._tighten(lo3), self._tighten(hi3, down=True)
-            cert3 = lo3_c <= hi3_c
-            maybe = viable.v | ~viable.sure
-            # Non-certified: at the kernel's edge the exact box shrinks to the braking
-            # command, the acceleration limit on the side the joint must brake toward;
-            # when that raw side is exact (a representable +-ddq_max) and not certainly
-            # crossed, it is in the exact box of a viable state.
-            lo_ok = (lo3.e == 0.0) & (lo3.v <= hi3.v + hi3.e)
-            hi_ok = (hi3.e == 0.0) & (hi3.v >= lo3.v - lo3.e)
-            pick3 = torch.where(lo_ok, lo3.v, torch.where(hi_ok, hi3.v, pick))
-            use3 = maybe & (cert3 | ~cert)
-            pick = torch.where(use3, pick3, pick)
-            lo_c = torch.where(use3, lo3_c, lo_c)
-            hi_c = torch.where(use3, hi3_c, hi_c)
-            cert = torch.where(use3, cert3, cert)
-        pick = torch.where(torch.isfinite(pick), pick, 0.5 * (lo.v + hi.v))
-        pick = torch.minimum(torch.maximum(pick, -self._ddq_in), self._ddq_in)
-        lower = torch.where(cert, lo_c, pick)
-        upper = torch.where(cert, hi_c, pick)
-        return BoxDetail(lower, upper, viable.v, cert)
-
-    def _tighten(self, side: Tracked, down: bool = False) -> torch.Tensor:
-        """``up(v + e)`` (or ``down(v - e)``), rounding directed by nextafter.
-
-        An exact side (error 0, e.g. a representable +-ddq_max) stays as it is.
-        """
-        if down:
-            moved = torch.nextafter(side.v - side.e, -self._inf)
-        else:
-            moved = torch.nextafter(side.v + side.e, self._inf)
-        return torch.where(side.e > 0.0, moved, side.v)
-
-    def _tracked(self, q: torch.Tensor, qe: Any, dq: torch.Tensor, dqe: Any) -> tuple[Any, ...]:
-        """The untightened sides as `Tracked` (value, error bound), and viable."""
-        xp = self._xp
-        tq = xp.exact(q) if qe is None else xp.value(q, qe)
-        tdq = xp.exact(dq) if dqe is None else xp.value(dq, dqe)
-        return _joint_box(
-            self._ns_err, tq, tdq, self._tracked_rows, self._dt, self._inv_dt, self._naive
+        f32 = self._dtype == torch.float32
+        # float64 arithmetic on the state as given (a float32 state converts exactly).
+        q64, dq64 = q.to(torch.float64), dq.to(torch.float64)
+        lo, hi, viable = _joint_box(
+            self._ns, q64, dq64, self._rows64, self._dt, self._inv_dt, self._naive
         )
-
-    def _raw_sides(self, q: Any, qe: Any, dq: Any, dqe: Any) -> tuple[Tracked, Tracked]:
-        """Alg. 3's lower and upper sides (``_formulas.lower_side/upper_side``), tracked.
-
-        Under ``torch.compile`` these evaluations are shared with the box's own
-        (common subexpressions).
-        """
-        xp, p = self._xp, self._tracked_rows
-        tq = xp.exact(q) if qe is None else xp.value(q, qe)
-        tdq = xp.exact(dq) if dqe is None else xp.value(dq, dqe)
-        f, ns, dt, inv_dt = _formulas, self._ns_err, self._dt, self._inv_dt
-        # The sides' shared stopping deceleration, when the formulas factor it out.
-        extra = (
-            (ns.stop_decel(tq, tdq, p[f.P_QMIN], p[f.P_QMAX]),) if hasattr(ns, "stop_decel") else ()
+        m = self._ctol + self._k_q * q64.abs() + self._k_dq * dq64.abs()
+        a, a_out = self._a64, self._a_out
+        up = (lambda x: _to_f32(x, True).to(torch.float64)) if f32 else (lambda x: x)
+        down = (lambda x: _to_f32(x, False).to(torch.float64)) if f32 else (lambda x: x)
+        low = torch.maximum(up(lo + m), -a_out)
+        high = torch.minimum(down(hi - m), a_out)
+        cert = viable & (low <= high)
+        # Viable but thinner than the margin (the kernel's edge): the exact box shrinks
+        # to its braking end, the acceleration limit on the side it touches.
+        at_lo, at_hi = lo <= m - a, hi >= a - m
+        brake = torch.where(
+            at_lo & ~at_hi,
+            -a_out,
+            torch.where(at_hi & ~at_lo, a_out, torch.where(dq64 > 0.0, -a_out, a_out)),
         )
-        lo3, _ = ns.lower_side(
-            tq, tdq, p[f.P_QMIN], p[f.P_DQMAX], p[f.P_DDQMAX], p[f.P_W], p[f.P_BRAKE],
-            dt, inv_dt, *extra, False,
-        )  # fmt: skip
-        hi3, _ = ns.upper_side(
-            tq, tdq, p[f.P_QMAX], p[f.P_DQMAX], p[f.P_DDQMAX], p[f.P_W], p[f.P_BRAKE],
-            dt, inv_dt, *extra, False,
-        )  # fmt: skip
-        return lo3, hi3
+        point = torch.where(viable, brake, self._recovery(q64, dq64, lo, up, down) if f32 else lo)
+        nan = torch.isnan(lo) | torch.isnan(hi)
+        lower = torch.where(nan, lo, torch.where(cert, low, point)).to(self._dtype)
+        upper = torch.where(nan, hi, torch.where(cert, high, point)).to(self._dtype)
+        return BoxDetail(lower, upper, viable, cert)
+
+    def _recovery(self, q: Any, dq: Any, r: Any, up: Any, down: Any) -> torch.Tensor:
+        """The float32 neighbour of the float64 recovery command ``r`` that keeps its limits.
+
+        Of the float32 values just below and just above ``r`` (inside the float32
+        ``+-ddq_max``), the one that breaks no position or velocity limit over the step
+        (under the worst disturbance) that ``r`` keeps; the nearer one when both do; the
+        one that breaks the kept limits by less when neither does.
+        """
+        a_out = self._a_out
+        c_dn = torch.maximum(torch.minimum(down(r), a_out), -a_out)
+        c_up = torch.minimum(torch.maximum(up(r), -a_out), a_out)
+        # The excesses are float64 values: ``tau`` bounds their rounding, so a limit
+        # counts as kept by r unless surely broken, and by a candidate only if surely kept.
+        p, dt = self._rows64, self._dt
+        g = self._a64 + p[_formulas.P_W]
+        tau_q = _U64_8 * (q.abs() + dt * dq.abs() + dt * dt * g + self._q_scale)
+        tau_v = _U64_8 * (dq.abs() + dt * g + p[_formulas.P_DQMAX])
+        taus = (tau_q, tau_q, tau_v, tau_v)
+        kept = [e <= t for e, t in zip(self._step_excess(q, dq, r), taus, strict=True)]
+        scores = []
+        for c in (c_dn, c_up):
+            bad = torch.zeros_like(q, dtype=torch.bool)
+            score = torch.zeros_like(q)
+            for k, (e, t, ok) in enumerate(
+                zip(self._step_excess(q, dq, c), taus, kept, strict=True)
+            ):
+                broken = ok & (e > -t)
+                bad = bad | broken
+                score = score + torch.where(broken, (e + t) * (dt if k >= 2 else 1.0), 0.0)
+            scores.append((bad, score))
+        (bad_dn, s_dn), (bad_up, s_up) = scores
+        nearer_up = (c_up - r) < (r - c_dn)
+        take_up = torch.where(bad_dn & bad_up, s_up < s_dn, ~bad_up & (bad_dn | nearer_up))
+        return torch.where(take_up, c_up, c_dn)
+
+    def _step_excess(self, q: Any, dq: Any, a: Any) -> tuple[torch.Tensor, ...]:
+        """Excesses past each limit of one step at command ``a`` under the worst disturbance.
+
+        ``(above q_max, below q_min, above dq_max, below -dq_max)``: position over the
+        continuous step (rad) and velocity at its end (rad/s), float64; <= 0: kept.
+        """
+        f, p, dt = _formulas, self._rows64, self._dt
+        w = p[f.P_W]
+        ends = []
+        for g in (a + w, a - w):  # the disturbance that pushes up, then down
+            q1 = q + dt * dq + (0.5 * dt * dt) * g
+            v1 = dq + dt * g
+            # The velocity crosses 0 inside the step: the parabola's vertex is on it.
+            inner = (dq * v1 < 0.0) & (g != 0.0)
+            vertex = torch.where(inner, q - dq * dq / (2.0 * torch.where(inner, g, 1.0)), q)
+            ends.append((q1, v1, vertex))
+        (q_up, v_up, x_up), (q_dn, v_dn, x_dn) = ends
+        hi_up = torch.maximum(torch.maximum(q, q_up), x_up)
+        lo_dn = torch.minimum(torch.minimum(q, q_dn), x_dn)
+        return (
+            hi_up - p[f.P_QMAX],
+            p[f.P_QMIN] - lo_dn,
+            v_up - p[f.P_DQMAX],
+            -p[f.P_DQMAX] - v_dn,
+        )
 
     def __call__(self, q: torch.Tensor, dq: torch.Tensor) -> Box:
         """Box of commanded accelerations for states of shape (..., n).
@@ -467,8 +610,8 @@ class AccelerationBounds:
         Returns:
             The applied accelerations, the state's shape, rad/s^2 (never modifies ``acc``).
         """
-        qv, qe, dqv, dqe = self._states(q, dq)
-        d = self._evaluate(qv, qe, dqv, dqe)
+        qv, dqv = self._states(q, dq)
+        d = self._evaluate(qv, dqv)
         if not isinstance(acc, torch.Tensor):
             raise TypeError(f"Expected acc to be a torch.Tensor, got {type(acc).__name__}")
         a = acc.to(self._dtype)

@@ -49,6 +49,10 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         method: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
         bound: As for [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds].
         dtype: Precision of the box (default: the env's ``dtype`` or float32).
+        sim_dtype: The precision the env integrates its state in, as for
+            [`AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds]
+            (default ``"env"``: the env's ``dtype``; float32 covers the rounding of a
+            float32 zero-order-hold step). None: the env applies commands exactly.
         state_fn: ``state_fn(env) -> (q, dq)`` when the env has no ``joint_state()``.
 
     Raises:
@@ -66,6 +70,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         method: str = "viability",
         bound: str = "paper",
         dtype: torch.dtype | None = None,
+        sim_dtype: torch.dtype | str | None = "env",
         state_fn: TorchStateFn | None = None,
     ) -> None:
         if not isinstance(env.single_action_space, gym.spaces.Box):
@@ -75,7 +80,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             )
         gym.utils.RecordConstructorArgs.__init__(
             self, limits=limits, dt=dt, w_max=w_max, method=method, bound=bound, dtype=dtype,
-            state_fn=state_fn,
+            sim_dtype=sim_dtype, state_fn=state_fn,
         )  # fmt: skip
         VectorWrapper.__init__(self, env)
         base = env.unwrapped
@@ -99,9 +104,17 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         self.dt = float(dt)
         device = getattr(base, "device", None)
         dtype = dtype if dtype is not None else getattr(base, "dtype", torch.float32)
+        if isinstance(sim_dtype, str):
+            if sim_dtype != "env":
+                raise ValueError(
+                    f"Expected sim_dtype to be 'env', a torch dtype or None, got {sim_dtype!r}"
+                )
+            env_dtype = getattr(base, "dtype", None)
+            sim_dtype = torch.float32 if env_dtype == torch.float32 else None
         self.bounds = AccelerationBounds(
-            limits, self.dt, w_max, method, bound=bound, device=device, dtype=dtype
-        )
+            limits, self.dt, w_max, method, bound=bound, device=device, dtype=dtype,
+            sim_dtype=sim_dtype,
+        )  # fmt: skip
         dev, dty = self.bounds.device, self.bounds.dtype
         self._ddq = torch.as_tensor(np.array(limits.ddq_max), dtype=dty, device=dev)
         self._to_acc = getattr(base, "action_to_acc", None)

@@ -117,8 +117,17 @@ def test_errors_name_the_argument():
         AccelerationBounds(lim, 0.1, method="magic")
     with pytest.raises(DisturbanceError, match="exceeds the admissible maximum"):
         AccelerationBounds(lim, 0.1, w_max=4.9)
+    huge = JointLimits(-1e30, 1e30, 2.0, 5.0)
     with pytest.raises(SafeJointError, match="float32 evaluation cannot overflow"):
-        AccelerationBounds(JointLimits(-1e30, 1e30, 2.0, 5.0), 0.1)
+        AccelerationBounds(huge, 0.1, certify=False)
+    # the sound float32 path computes in float64: no overflow (at |q| = 1e29 float64 cannot
+    # resolve a step, so the box is the braking end, not certified)
+    d = AccelerationBounds(huge, 0.1).detail(torch.tensor([[1e29]]), torch.tensor([[1.0]]))
+    assert not bool(d.certified.any()) and float(d.lower) == float(d.upper) == -5.0
+    with pytest.raises(TypeError, match=r"Expected sim_dtype to be None, torch\.float32"):
+        AccelerationBounds(lim, 0.1, sim_dtype=torch.float16)
+    with pytest.raises(SafeJointError, match="wide enough for a float32 simulator"):
+        AccelerationBounds(JointLimits(1e6, 1e6 + 1e-3, 2.0, 5.0), 1e-3, sim_dtype=torch.float32)
     tb = AccelerationBounds(lim, 0.1)
     with pytest.raises(TypeError, match=r"Expected q to be a torch\.Tensor"):
         tb(np.zeros((2, 1)), torch.zeros(2, 1))  # type: ignore[arg-type]

@@ -150,3 +150,43 @@ def test_wrapper_errors():
         venv.step(np.zeros((2, 7)))
     with pytest.raises(ValueError, match="Expected disturbance to be one of"):
         TorchDoubleIntegratorEnv(2, PANDA, 0.05, disturbance="gusty")
+
+
+def _bang_bang(env):
+    """Random full-scale commands, a new sign every step."""
+    return torch.where(torch.rand(env.num_envs, env.joint_limits.n) < 0.5, -1.0, 1.0).to(env.dtype)
+
+
+def _float32_violations(lim, dt, disturbance, agent, num_envs, steps, sim_dtype="env"):
+    w = max_disturbance(lim, dt)
+    env = TorchDoubleIntegratorEnv(
+        num_envs, lim, dt, w_max=w, disturbance=disturbance, dtype=torch.float32, seed=5,
+        max_episode_steps=100, tol=0.0,
+    )  # fmt: skip
+    venv = TorchJointLimitShield(env, w_max=w, sim_dtype=sim_dtype)
+    torch.manual_seed(7)
+    return _run(env, venv, agent, steps)
+
+
+@pytest.mark.parametrize("disturbance", ["none", "uniform", "worst"])
+@pytest.mark.parametrize("agent", [_adversarial, _random, _bang_bang])
+@pytest.mark.parametrize("lim,dt", [(PANDA, 0.05), (SINGLE, 0.1)])
+def test_float32_simulator_records_no_violation(disturbance, agent, lim, dt):
+    """A float32 env (its own rounding of every step) with the float32 shield: 0 at tol 0."""
+    n_viol, worst = _float32_violations(lim, dt, disturbance, agent, 256, 200)
+    assert n_viol == 0 and worst <= 0.0
+
+
+def test_float32_simulator_rounding_needs_the_margin():
+    """Without sim_dtype the float32 env's rounding of a step does break the limits."""
+    n_viol, worst = _float32_violations(PANDA, 0.05, "worst", _adversarial, 256, 200, None)
+    assert n_viol > 0 and 0.0 < worst < 1e-5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("disturbance", ["none", "uniform", "worst"])
+@pytest.mark.parametrize("agent", [_adversarial, _random, _bang_bang])
+def test_float32_simulator_a_million_steps(disturbance, agent):
+    """10^6 env steps (1000 envs x 1000 steps) of the Panda in float32: 0 violations."""
+    n_viol, worst = _float32_violations(PANDA, 0.05, disturbance, agent, 1000, 1000)
+    assert n_viol == 0 and worst <= 0.0
