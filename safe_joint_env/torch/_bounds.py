@@ -102,12 +102,23 @@ class BoxDetail(NamedTuple):
 
 
 def _to_f32(x: torch.Tensor, up: bool) -> torch.Tensor:
-    """float64 ``x`` rounded to float32 upward (``up``) or downward: never past ``x``."""
+    """float64 ``x`` rounded to float32 upward (``up``) or downward: never past ``x``.
+
+    The neighbour is taken on the float32 bit pattern (integer +-1; from +-0 the
+    smallest subnormal), which compiles into the fused kernel where ``nextafter`` does not.
+    """
     f = x.to(torch.float32)
     back = f.to(torch.float64)
+    bits = f.view(torch.int32)
     if up:
-        return torch.where(back < x, torch.nextafter(f, torch.full_like(f, math.inf)), f)
-    return torch.where(back > x, torch.nextafter(f, torch.full_like(f, -math.inf)), f)
+        step = torch.where(f > 0.0, bits + 1, torch.where(f < 0.0, bits - 1, 1))
+        return torch.where(back < x, step.view(torch.float32), f)
+    step = torch.where(f > 0.0, bits - 1, torch.where(f < 0.0, bits + 1, _NEG_TINY_BITS))
+    return torch.where(back > x, step.view(torch.float32), f)
+
+
+#: The int32 bit pattern of the float32 -2^-149 (the smallest negative subnormal).
+_NEG_TINY_BITS = -(2**31) + 1
 
 
 def _f32_below(x: np.ndarray) -> np.ndarray:
@@ -530,49 +541,56 @@ class AccelerationBounds:
         g = self._a64 + p[_formulas.P_W]
         tau_q = _U64_8 * (q.abs() + dt * dq.abs() + dt * dt * g + self._q_scale)
         tau_v = _U64_8 * (dq.abs() + dt * g + p[_formulas.P_DQMAX])
-        taus = (tau_q, tau_q, tau_v, tau_v)
-        kept = [e <= t for e, t in zip(self._step_excess(q, dq, r), taus, strict=True)]
+        # Every limit is monotone in the command: the candidate above r can only break
+        # the limits that push up (above q_max, above dq_max) more than r, the one below
+        # only those that push down. r's kept limits need both sides; each candidate one.
+        r_up, r_dn = self._excess_up(q, dq, r), self._excess_down(q, dq, r)
+        kept_up = [e <= t for e, t in zip(r_up, (tau_q, tau_v), strict=True)]
+        kept_dn = [e <= t for e, t in zip(r_dn, (tau_q, tau_v), strict=True)]
         scores = []
-        for c in (c_dn, c_up):
+        for ex, kept in (
+            (self._excess_down(q, dq, c_dn), kept_dn),
+            (self._excess_up(q, dq, c_up), kept_up),
+        ):
             bad = torch.zeros_like(q, dtype=torch.bool)
             score = torch.zeros_like(q)
-            for k, (e, t, ok) in enumerate(
-                zip(self._step_excess(q, dq, c), taus, kept, strict=True)
-            ):
+            for e, t, ok, unit in zip(ex, (tau_q, tau_v), kept, (1.0, dt), strict=True):
                 broken = ok & (e > -t)
                 bad = bad | broken
-                score = score + torch.where(broken, (e + t) * (dt if k >= 2 else 1.0), 0.0)
+                score = score + torch.where(broken, (e + t) * unit, 0.0)
             scores.append((bad, score))
         (bad_dn, s_dn), (bad_up, s_up) = scores
         nearer_up = (c_up - r) < (r - c_dn)
         take_up = torch.where(bad_dn & bad_up, s_up < s_dn, ~bad_up & (bad_dn | nearer_up))
         return torch.where(take_up, c_up, c_dn)
 
-    def _step_excess(self, q: Any, dq: Any, a: Any) -> tuple[torch.Tensor, ...]:
-        """Excesses past each limit of one step at command ``a`` under the worst disturbance.
+    def _excess_up(self, q: Any, dq: Any, a: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(above q_max, above dq_max)`` of one step at command ``a`` under ``+w_max``.
 
-        ``(above q_max, below q_min, above dq_max, below -dq_max)``: position over the
-        continuous step (rad) and velocity at its end (rad/s), float64; <= 0: kept.
+        Position over the continuous step (rad), velocity at its end (rad/s); float64,
+        <= 0: kept. Both grow with ``a``.
         """
-        f, p, dt = _formulas, self._rows64, self._dt
-        w = p[f.P_W]
-        ends = []
-        for g in (a + w, a - w):  # the disturbance that pushes up, then down
-            q1 = q + dt * dq + (0.5 * dt * dt) * g
-            v1 = dq + dt * g
-            # The velocity crosses 0 inside the step: the parabola's vertex is on it.
-            inner = (dq * v1 < 0.0) & (g != 0.0)
-            vertex = torch.where(inner, q - dq * dq / (2.0 * torch.where(inner, g, 1.0)), q)
-            ends.append((q1, v1, vertex))
-        (q_up, v_up, x_up), (q_dn, v_dn, x_dn) = ends
-        hi_up = torch.maximum(torch.maximum(q, q_up), x_up)
-        lo_dn = torch.minimum(torch.minimum(q, q_dn), x_dn)
-        return (
-            hi_up - p[f.P_QMAX],
-            p[f.P_QMIN] - lo_dn,
-            v_up - p[f.P_DQMAX],
-            -p[f.P_DQMAX] - v_dn,
-        )
+        p = self._rows64
+        q_top, v1 = self._extreme(q, dq, a + p[_formulas.P_W], upper=True)
+        return q_top - p[_formulas.P_QMAX], v1 - p[_formulas.P_DQMAX]
+
+    def _excess_down(self, q: Any, dq: Any, a: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(below q_min, below -dq_max)`` of one step at ``a`` under ``-w_max``; fall with ``a``."""
+        p = self._rows64
+        q_bot, v1 = self._extreme(q, dq, a - p[_formulas.P_W], upper=False)
+        return p[_formulas.P_QMIN] - q_bot, -p[_formulas.P_DQMAX] - v1
+
+    def _extreme(self, q: Any, dq: Any, g: Any, upper: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Highest (``upper``) or lowest position over a step at acceleration ``g``, end velocity."""
+        dt = self._dt
+        q1 = q + dt * dq + (0.5 * dt * dt) * g
+        v1 = dq + dt * g
+        # The velocity crosses 0 inside the step: the parabola's vertex is on it.
+        inner = (dq * v1 < 0.0) & (g != 0.0)
+        vertex = torch.where(inner, q - dq * dq / (2.0 * torch.where(inner, g, 1.0)), q)
+        if upper:
+            return torch.maximum(torch.maximum(q, q1), vertex), v1
+        return torch.minimum(torch.minimum(q, q1), vertex), v1
 
     def __call__(self, q: torch.Tensor, dq: torch.Tensor) -> Box:
         """Box of commanded accelerations for states of shape (..., n).
