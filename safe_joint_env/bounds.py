@@ -806,8 +806,14 @@ class Projector:
     def __call__(self, q: ArrayLike, dq: ArrayLike, actions: NDArray[np.float64]) -> ShieldResult:
         """The shield for m states: ``actions`` (m, n) float64, ``q``/``dq`` reshaping to it."""
         m, n = actions.shape
-        q2 = np.asarray(q, dtype=np.float64).reshape(m, n)
-        dq2 = np.asarray(dq, dtype=np.float64).reshape(m, n)
+        q2 = q if type(q) is np.ndarray and q.dtype is _F64 else np.asarray(q, dtype=np.float64)
+        dq2 = (
+            dq if type(dq) is np.ndarray and dq.dtype is _F64 else np.asarray(dq, dtype=np.float64)
+        )
+        if q2.shape != (m, n):
+            q2 = q2.reshape(m, n)
+        if dq2.shape != (m, n):
+            dq2 = dq2.reshape(m, n)
         out = np.empty((_kernel.OUT_ROWS, m, n))
         flags = np.empty((_kernel.FLAG_ROWS, m))
         b = self._bounds
@@ -817,22 +823,20 @@ class Projector:
         )  # fmt: skip
         if bad_states:
             b(q2, dq2)  # raises the StateError naming the joint and value
-        viable = flags[_kernel.FLAG_VIABLE].astype(bool)
-        return ShieldResult(
-            action=out[_kernel.OUT_ACTION],
-            applied=out[_kernel.OUT_APPLIED],
-            proposed=out[_kernel.OUT_PROPOSED],
-            lower=out[_kernel.OUT_LOWER],
-            upper=out[_kernel.OUT_UPPER],
-            active_lower=out[_kernel.OUT_ACTIVE_LOWER].astype(np.int8),
-            active_upper=out[_kernel.OUT_ACTIVE_UPPER].astype(np.int8),
-            correction=flags[_kernel.FLAG_CORRECTION],
-            intervened=flags[_kernel.FLAG_INTERVENED].astype(bool),
-            viable=viable,
-            recovery=~viable & (self._flag is None),
-            invalid=flags[_kernel.FLAG_INVALID].astype(bool),
-            unbraked=int(unbraked),
-        )
+        # One conversion per dtype (a per-step cost of the vector adapters).
+        fb = flags.astype(bool)
+        codes = out[_kernel.OUT_ACTIVE_LOWER : _kernel.OUT_ACTIVE_UPPER + 1].astype(np.int8)
+        viable = fb[_kernel.FLAG_VIABLE]
+        recovery = ~viable if self._flag is None else np.zeros(m, dtype=bool)
+        return _new_tuple(
+            ShieldResult,
+            (
+                out[_kernel.OUT_ACTION], out[_kernel.OUT_APPLIED], out[_kernel.OUT_PROPOSED],
+                out[_kernel.OUT_LOWER], out[_kernel.OUT_UPPER], codes[0], codes[1],
+                flags[_kernel.FLAG_CORRECTION], fb[_kernel.FLAG_INTERVENED], viable, recovery,
+                fb[_kernel.FLAG_INVALID], int(unbraked),
+            ),
+        )  # fmt: skip
 
     def __reduce__(self) -> tuple[object, ...]:
         return (
@@ -845,6 +849,7 @@ class Projector:
 
 
 _new_tuple = tuple.__new__
+_F64 = np.dtype(np.float64)
 
 #: `Projector.last` fields and their ``_kernel.OUT_*`` rows.
 _STEP_ROWS = {
