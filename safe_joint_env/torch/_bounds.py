@@ -146,8 +146,9 @@ def _sim_margins(
     d_g`` of the exact one (``u = 2^-24``, ``Q`` the largest finite ``|q_min|, |q_max|``
     plus ``dt V``, ``V = dq_max``, ``G = ddq_max + w_max``, ``d_g = 4u G`` the command's
     and the disturbance's rounding). The position limits move inward by ``4 rho_q`` and
-    ``dq_max`` by ``4 rho_v``; where that lowers ``max_disturbance`` below ``w_max``, the
-    difference joins ``d_g``.
+    ``dq_max`` by ``4 rho_v``. The disturbance bound is capped at the tightened limits'
+    ``max_disturbance`` (lower than the given limits' where ``dt (ddq_max + w_max) =
+    dq_max``, alpha_2 at its cap: a velocity margin there costs disturbance one to one).
 
     Returns:
         ``(tightened limits, w_max for them, (position margin, velocity margin))``.
@@ -158,25 +159,30 @@ def _sim_margins(
         np.where(np.isfinite(lim.q_max), np.abs(lim.q_max), 0.0),
     )
     v, g = lim.dq_max, lim.ddq_max + w
-    q_scale = fin + dt * v
     d_g = 4.0 * _U32 * g
-    w_eff = w
-    for _ in range(3):  # the margins lower max_disturbance a little: settle the excess
-        rho_q = 3.0 * _U32 * (q_scale + dt * v + 0.5 * dt * dt * g) + 0.5 * dt * dt * d_g
-        rho_v = 2.0 * _U32 * (v + dt * g) + dt * d_g
-        e_q, e_v = 4.0 * rho_q, 4.0 * rho_v
-        if ((lim.q_max - lim.q_min) <= 4.0 * e_q).any() or (lim.dq_max <= 4.0 * e_v).any():
-            raise SafeJointError(
-                "Expected limits wide enough for a float32 simulator's rounding "
-                f"(position margin {e_q.max():.3g} rad, velocity margin {e_v.max():.3g} rad/s): "
-                "use sim_dtype=torch.float64 or None"
-            )
-        tight = JointLimits(
-            lim.q_min + e_q, lim.q_max - e_q, lim.dq_max - e_v, lim.ddq_max, names=lim.names
+    rho_q = 3.0 * _U32 * (fin + 2.0 * dt * v + 0.5 * dt * dt * g) + 0.5 * dt * dt * d_g
+    rho_v = 2.0 * _U32 * (v + dt * g) + dt * d_g
+    e_q, e_v = 4.0 * rho_q, 4.0 * rho_v
+    if ((lim.q_max - lim.q_min) <= 4.0 * e_q).any() or (lim.dq_max <= 4.0 * e_v).any():
+        raise SafeJointError(
+            "Expected limits wide enough for a float32 simulator's rounding "
+            f"(position margin {e_q.max():.3g} rad, velocity margin {e_v.max():.3g} rad/s): "
+            "use sim_dtype=torch.float64 or None"
         )
-        cap = _np_bounds.max_disturbance(tight, dt, bound=bound)  # type: ignore[arg-type]
-        w_eff = np.minimum(w, cap)
-        d_g = 4.0 * _U32 * g + (w - w_eff)
+    tight = JointLimits(
+        lim.q_min + e_q, lim.q_max - e_q, lim.dq_max - e_v, lim.ddq_max, names=lim.names
+    )
+    cap = _np_bounds.max_disturbance(tight, dt, bound=bound)  # type: ignore[arg-type]
+    w_eff = np.minimum(w, np.maximum(cap, 0.0))
+    if (w_eff < w).any():
+        j = int(np.flatnonzero(w_eff < w)[0])
+        warnings.warn(
+            f"w_max={float(w[j])!r} of {lim.label(j)} exceeds what a float32 simulator's "
+            f"rounding leaves admissible: the shield covers disturbances up to "
+            f"{float(w_eff[j])!r} (bounds.w_max); see sim_dtype",
+            Float32LimitWarning,
+            stacklevel=3,
+        )
     return tight, w_eff, (e_q, e_v)
 
 

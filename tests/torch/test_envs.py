@@ -2,19 +2,35 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from safe_joint_env import max_disturbance
+from safe_joint_env.errors import Float32LimitWarning
 from safe_joint_env.torch import (
+    AccelerationBounds,
     TorchDoubleIntegratorEnv,
     TorchJointLimitShield,
     continuous_excess,
 )
 from tests import oracle
 from tests.core.cases import BAXTER, PANDA, SINGLE
+
+
+def _sim_budget(lim, dt):
+    """The disturbance bound a float32 simulator's rounding leaves (bounds.w_max).
+
+    Below ``max_disturbance`` only where alpha_2 is at its cap (Baxter's joints 2-6 at
+    dt = 0.05: 10 - 7.6e-5 rad/s^2), where the velocity margin costs disturbance.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Float32LimitWarning)
+        b = AccelerationBounds(lim, dt, max_disturbance(lim, dt), sim_dtype=torch.float32)
+    return b.w_max
 
 
 def _adversarial(env):
@@ -53,7 +69,7 @@ FULL = [
 
 @pytest.mark.parametrize("dtype,disturbance,agent,lim,dt", FAST + FULL)
 def test_robust_shield_zero_violations_unshielded_many(dtype, disturbance, agent, lim, dt):
-    w = max_disturbance(lim, dt)
+    w = _sim_budget(lim, dt) if dtype == torch.float32 else max_disturbance(lim, dt)
     kw = dict(w_max=w, disturbance=disturbance, dtype=dtype, seed=1, max_episode_steps=60)
     env = TorchDoubleIntegratorEnv(48, lim, dt, tol=0.0, **kw)
     shielded = TorchJointLimitShield(env, w_max=w)
@@ -158,7 +174,7 @@ def _bang_bang(env):
 
 
 def _float32_violations(lim, dt, disturbance, agent, num_envs, steps, sim_dtype="env"):
-    w = max_disturbance(lim, dt)
+    w = _sim_budget(lim, dt)
     env = TorchDoubleIntegratorEnv(
         num_envs, lim, dt, w_max=w, disturbance=disturbance, dtype=torch.float32, seed=5,
         max_episode_steps=100, tol=0.0,
@@ -190,3 +206,15 @@ def test_float32_simulator_a_million_steps(disturbance, agent):
     """10^6 env steps (1000 envs x 1000 steps) of the Panda in float32: 0 violations."""
     n_viol, worst = _float32_violations(PANDA, 0.05, disturbance, agent, 1000, 1000)
     assert n_viol == 0 and worst <= 0.0
+
+
+def test_float32_budget_at_the_velocity_cap_warns():
+    """Baxter at dt = 0.05 (alpha_2 at 1/3): the float32 margin lowers the admissible w_max."""
+    w = max_disturbance(BAXTER, 0.05)
+    with pytest.warns(Float32LimitWarning, match=r"exceeds what a float32 simulator's rounding"):
+        b = AccelerationBounds(BAXTER, 0.05, w, sim_dtype=torch.float32)
+    assert (b.w_max <= w).all() and (b.w_max < w).any()
+    assert (w - b.w_max).max() < 1e-4
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", Float32LimitWarning)
+        AccelerationBounds(PANDA, 0.05, max_disturbance(PANDA, 0.05), sim_dtype=torch.float32)
