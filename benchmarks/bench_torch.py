@@ -258,8 +258,8 @@ def main() -> None:
         "",
         "loss = 1 - width(float32 box) / width(exact box), over viable joint states with a "
         "certified box of positive width. Exact box: float64 numpy-path formula; checks "
-        "against the float64-certified box (inside the exact box by the same analysis). "
-        "Non-certified: share of viable joint states whose box collapsed to one point.",
+        "against the float64 box moved inward by the same margin (``certify=True``). "
+        "Non-certified: share of viable joint states whose box is the braking end.",
         "",
     ]
     out += tightening(args.states)

@@ -90,9 +90,11 @@ class BoxDetail(NamedTuple):
     Attributes:
         lower: Lower bound, rad/s^2.
         upper: Upper bound, rad/s^2.
-        viable: The state is in the robust kernel (Eq. 11), as evaluated in the dtype.
-        certified: The box is provably inside the exact box (see
-            `AccelerationBounds`); always True without the error analysis.
+        viable: The state is in the robust kernel (Eq. 11), as evaluated (float64 on
+            the sound path, the dtype with ``certify=False``).
+        certified: Every command of the box is exactly safe (see `AccelerationBounds`);
+            False where it is the braking end at the kernel's edge or the recovery
+            command; always True with ``certify=False``.
     """
 
     lower: torch.Tensor
@@ -388,7 +390,7 @@ class AccelerationBounds:
 
     @property
     def certified(self) -> bool:
-        """Whether boxes are tightened by the running error analysis."""
+        """Whether boxes come from the sound evaluation (float64, rounded inward)."""
         return self._certify
 
     @property
