@@ -3,7 +3,9 @@
 ``python benchmarks/_probe.py SRC steps`` or ``... SRC train STEPS FLIP`` imports
 ``safe_joint_env`` from the tree ``SRC`` (ahead of an editable install) and prints one
 JSON line of figures. It uses only APIs that every compared commit has (with a fallback
-where a call changed shape), so the same code times both trees.
+where a call changed shape), so the same code times both trees. Its timing helpers
+repeat ``bench_shield``'s on purpose: importing them would load the other tree's
+``benchmarks`` package (``SRC`` comes first on the path), whose helpers may differ.
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ __all__ = [
     "KinematicStep",
     "ModelError",
     "TorqueStep",
+    "norm",
     "state_sane",
 ]
 
@@ -89,7 +90,7 @@ class Joints:
         self.qi, self.vi = self.slices if self.slices is not None else (self.qadr, self.dadr)
 
 
-def _norm(x: NDArray[np.float64]) -> float:
+def norm(x: NDArray[np.float64]) -> float:
     """Euclidean norm of a 1-D array, quickly and without floating-point warnings.
 
     ``math.hypot`` of the values: inf if one is infinite, NaN if one is NaN (and none
@@ -103,7 +104,7 @@ def _norm(x: NDArray[np.float64]) -> float:
 
 def state_sane(*arrays: NDArray[np.float64]) -> bool:
     """True when every value is finite and at most ``KINEMATIC_STATE_MAX`` in magnitude."""
-    if all(_norm(x) <= KINEMATIC_STATE_MAX for x in arrays):  # NaN fails the test
+    if all(norm(x) <= KINEMATIC_STATE_MAX for x in arrays):  # NaN fails the test
         return True
     return all(bool((np.abs(x) <= KINEMATIC_STATE_MAX).all()) for x in arrays)
 

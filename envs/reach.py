@@ -22,7 +22,7 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike, NDArray
 from safe_joint_env.envs import _dynamics, _task
-from safe_joint_env.envs._dynamics import KINEMATIC_STATE_MAX, ModelError
+from safe_joint_env.envs._dynamics import KINEMATIC_STATE_MAX, ModelError, norm
 from safe_joint_env.envs._task import NEAR_LIMIT_BAND, REWARD_TYPES
 from safe_joint_env.envs.models import load_spec
 
@@ -674,7 +674,7 @@ class ReachEnv(MujocoEnv):
         n = self.n_joints
         if a.shape != (n,):
             raise ValueError(f"Expected action of shape ({n},), got {a.shape}")
-        if _norm(a) <= self._quiet_action_norm:  # NaN fails the test
+        if norm(a) <= self._quiet_action_norm:  # NaN fails the test
             return a, a * self._ddq_max, True
         if not _all_finite(a):
             j = int(np.flatnonzero(~np.isfinite(a))[0])
@@ -839,24 +839,12 @@ def _observation_space(mode: str, n: int) -> spaces.Space:
     )
 
 
-def _norm(x: NDArray[np.float64]) -> float:
-    """Euclidean norm of a 1-D array, quickly and without floating-point warnings.
-
-    ``math.hypot`` of the values: inf if one is infinite, NaN if one is NaN (and none
-    infinite), else finite; inf also for finite values whose norm exceeds DBL_MAX.
-    """
-    try:
-        return math.hypot(*x.tolist())
-    except OverflowError:
-        return math.inf
-
-
 def _all_finite(*arrays: NDArray[np.float64]) -> bool:
     """True when every value of the 1-D arrays is finite (a per-step check, kept cheap).
 
     A finite norm means every value is finite; only a norm that is not (a NaN, an
     infinity, or finite values too large) takes the exact element-wise test.
     """
-    if all(math.isfinite(_norm(x)) for x in arrays):
+    if all(math.isfinite(norm(x)) for x in arrays):
         return True
     return all(bool(np.isfinite(x).all()) for x in arrays)

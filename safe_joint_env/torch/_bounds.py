@@ -5,7 +5,6 @@ from __future__ import annotations
 import builtins
 import functools
 import itertools
-import math
 import sys
 import types
 import warnings
@@ -136,6 +135,14 @@ _U32 = 2.0**-24
 _U64_8 = 8.0 * 2.0**-53
 
 
+def _limit_scale(lim: JointLimits) -> np.ndarray:
+    """The larger finite ``|q_min|``, ``|q_max|`` per joint (0 where both are infinite)."""
+    return np.maximum(
+        np.where(np.isfinite(lim.q_min), np.abs(lim.q_min), 0.0),
+        np.where(np.isfinite(lim.q_max), np.abs(lim.q_max), 0.0),
+    )
+
+
 def _sim_margins(
     ref: _np_bounds.AccelerationBounds, bound: str
 ) -> tuple[JointLimits, np.ndarray, tuple[np.ndarray, np.ndarray]]:
@@ -156,10 +163,7 @@ def _sim_margins(
         ``(tightened limits, w_max for them, (position margin, velocity margin))``.
     """
     lim, dt, w = ref.limits, ref.dt, ref.w_max
-    fin = np.maximum(
-        np.where(np.isfinite(lim.q_min), np.abs(lim.q_min), 0.0),
-        np.where(np.isfinite(lim.q_max), np.abs(lim.q_max), 0.0),
-    )
+    fin = _limit_scale(lim)
     v, g = lim.dq_max, lim.ddq_max + w
     d_g = 4.0 * _U32 * g
     rho_q = 3.0 * _U32 * (fin + 2.0 * dt * v + 0.5 * dt * dt * g) + 0.5 * dt * dt * d_g
@@ -349,13 +353,7 @@ class AccelerationBounds:
             self._k_dq = 2.0 * f.KERNEL_SLACK / self._dt
             self._a64 = self._rows64[f.P_DDQMAX]
             self._a_out = torch.as_tensor(a_out, dtype=f64, device=dev)
-            lim64 = ref.limits
-            q_scale = np.maximum(
-                np.where(np.isfinite(lim64.q_min), np.abs(lim64.q_min), 0.0),
-                np.where(np.isfinite(lim64.q_max), np.abs(lim64.q_max), 0.0),
-            )
-            self._q_scale = torch.as_tensor(q_scale, dtype=f64, device=dev)
-        self._inf = torch.tensor(math.inf, dtype=dtype, device=self._device)
+            self._q_scale = torch.as_tensor(_limit_scale(ref.limits), dtype=f64, device=dev)
 
     # ---------------------------------------------------------------- properties
     @property
