@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: demo paper figures test test-slow lint format bench report docs install clean
+.PHONY: demo paper figures test test-slow lint format bench report docs install install-mjlab test-mjlab clean
 
 $(STAMP): pyproject.toml constraints-dev.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -14,6 +14,24 @@ $(STAMP): pyproject.toml constraints-dev.txt
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# mjlab (MuJoCo Warp) in its own venv: it pins mujoco~=3.11 and brings a large stack.
+MJVENV  ?= .venv-mjlab
+MJPY    := $(MJVENV)/bin/python
+MJSTAMP := $(MJVENV)/.installed-stamp
+
+$(MJSTAMP): pyproject.toml constraints-dev.txt
+	test -x $(MJPY) || python3 -m venv $(MJVENV)
+	$(MJPY) -m pip install --upgrade pip
+	$(MJPY) -m pip install -c constraints-dev.txt -e ".[mjlab,envs,dev]"
+	touch $(MJSTAMP)
+
+install-mjlab: $(MJSTAMP)
+
+# The mjlab action terms and monitor on CPU worlds (tests/mjlab; the first Warp compile takes
+# about a minute and is cached).
+test-mjlab: $(MJSTAMP)
+	$(MJPY) -m pytest tests/mjlab ; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
 
 # The main job: PPO on PlanarReach with the four shields (none, naive, nominal, robust).
 demo: $(STAMP)

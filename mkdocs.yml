@@ -39,6 +39,7 @@ nav:
       - Your own MuJoCo robot: own-robot.md
       - The reaching tasks: tasks.md
       - Torch and float32: torch.md
+      - mjlab (MuJoCo Warp): mjlab.md
       - Training and evaluation: training.md
       - Reproductions and errata: reproductions.md
   - API reference:
