@@ -23,15 +23,15 @@ MJSTAMP := $(MJVENV)/.installed-stamp
 $(MJSTAMP): pyproject.toml constraints-dev.txt
 	test -x $(MJPY) || python3 -m venv $(MJVENV)
 	$(MJPY) -m pip install --upgrade pip
-	$(MJPY) -m pip install -c constraints-dev.txt -e ".[mjlab,envs,dev]"
+	$(MJPY) -m pip install -c constraints-dev.txt -e ".[mjlab,rsl_rl,envs,dev]"
 	touch $(MJSTAMP)
 
 install-mjlab: $(MJSTAMP)
 
 # The mjlab action terms and monitor on CPU worlds (tests/mjlab; the first Warp compile takes
-# about a minute and is cached).
+# about a minute and is cached) and rsl_rl PPO on the batched torch reach task (tests/rsl_rl).
 test-mjlab: $(MJSTAMP)
-	$(MJPY) -m pytest tests/mjlab ; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
+	$(MJPY) -m pytest tests/mjlab tests/rsl_rl ; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
 
 # The main job: PPO on PlanarReach with the four shields (none, naive, nominal, robust).
 demo: $(STAMP)

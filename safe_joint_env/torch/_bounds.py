@@ -634,6 +634,12 @@ class AccelerationBounds:
         Returns:
             The applied accelerations, the state's shape, rad/s^2 (never modifies ``acc``).
         """
+        return self.project(q, dq, acc)[0]
+
+    def project(
+        self, q: torch.Tensor, dq: torch.Tensor, acc: torch.Tensor
+    ) -> tuple[torch.Tensor, BoxDetail]:
+        """`shield` and `detail` from one evaluation of the box: ``(applied, detail)``."""
         qv, dqv = self._states(q, dq)
         d = self._evaluate(qv, dqv)
         if not isinstance(acc, torch.Tensor):
@@ -642,4 +648,4 @@ class AccelerationBounds:
         clipped = torch.minimum(torch.maximum(a, d.lower), d.upper)
         rest = torch.minimum(torch.maximum(torch.zeros_like(d.lower), d.lower), d.upper)
         brake = torch.where(dqv > 0.0, d.lower, torch.where(dqv < 0.0, d.upper, rest))
-        return torch.where(torch.isfinite(a), clipped, brake)
+        return torch.where(torch.isfinite(a), clipped, brake), d

@@ -192,6 +192,10 @@ class TorchDoubleIntegratorEnv(VectorEnv):
     def _obs(self) -> torch.Tensor:
         return torch.cat([self.q, self.dq, self.target], dim=-1)
 
+    def _reward(self, acc: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Reward of the step just taken (state already advanced) and task infos."""
+        return -torch.linalg.vector_norm(self.q - self.target, dim=-1), {}
+
     def disturbance_for(self, acc: torch.Tensor) -> torch.Tensor:
         """The disturbance of this step for commanded accelerations ``acc``, (num_envs, n)."""
         d = self.disturbance
@@ -245,7 +249,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         violation = excess > self.tol
         self.violations += violation.to(torch.int64)
         self.steps += 1
-        reward = -torch.linalg.vector_norm(self.q - self.target, dim=-1)
+        reward, task_infos = self._reward(acc)
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         truncated = self.steps >= self.max_episode_steps
         final_obs = self._obs()
@@ -262,6 +266,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
             "disturbance": w,
             "final_obs": final_obs,
             "_final_obs": truncated,
+            **task_infos,
         }
         return self._obs(), reward, terminated, truncated, infos
 

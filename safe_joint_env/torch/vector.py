@@ -54,6 +54,8 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             (default ``"env"``: the env's ``dtype``; float32 covers the rounding of a
             float32 zero-order-hold step). None: the env applies commands exactly.
         state_fn: ``state_fn(env) -> (q, dq)`` when the env has no ``joint_state()``.
+        compile: Run the box and projection as one ``torch.compile(fullgraph=True)``
+            graph (inductor; the first step compiles, about a minute on a CPU).
 
     Raises:
         TypeError: the action space is not a Box, or ``limits`` not a JointLimits.
@@ -72,6 +74,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         dtype: torch.dtype | None = None,
         sim_dtype: torch.dtype | str | None = "env",
         state_fn: TorchStateFn | None = None,
+        compile: bool = False,
     ) -> None:
         if not isinstance(env.single_action_space, gym.spaces.Box):
             raise TypeError(
@@ -80,7 +83,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             )
         gym.utils.RecordConstructorArgs.__init__(
             self, limits=limits, dt=dt, w_max=w_max, method=method, bound=bound, dtype=dtype,
-            sim_dtype=sim_dtype, state_fn=state_fn,
+            sim_dtype=sim_dtype, state_fn=state_fn, compile=compile,
         )  # fmt: skip
         VectorWrapper.__init__(self, env)
         base = env.unwrapped
@@ -115,6 +118,13 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             limits, self.dt, w_max, method, bound=bound, device=device, dtype=dtype,
             sim_dtype=sim_dtype,
         )  # fmt: skip
+        if not isinstance(compile, bool):
+            raise TypeError(f"Expected compile to be a bool, got {type(compile).__name__}")
+        self._project = (
+            torch.compile(self.bounds.project, fullgraph=True, dynamic=False)
+            if compile
+            else self.bounds.project
+        )
         dev, dty = self.bounds.device, self.bounds.dtype
         self._ddq = torch.as_tensor(np.array(limits.ddq_max), dtype=dty, device=dev)
         self._to_acc = getattr(base, "action_to_acc", None)
@@ -155,10 +165,8 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if tuple(actions.shape) != shape:
             raise ValueError(f"Expected actions of shape {shape}, got {tuple(actions.shape)}")
         q, dq = self._read()
-        b = self.bounds
-        d = b.detail(q, dq)
         proposed = self._to_acc(actions)
-        applied = b.shield(q, dq, proposed)  # clip, non-finite -> braking
+        applied, d = self._project(q, dq, proposed)  # clip, non-finite -> braking
         out = self._to_action(applied)
         if self._own_map:
             # The env maps the action forward again: undo a one-ulp round-trip excess.
