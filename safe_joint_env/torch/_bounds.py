@@ -312,6 +312,7 @@ class AccelerationBounds:
             )
         self._ref = ref
         self._limits = limits
+        self._n = int(limits.n)  # a plain int: compiled graphs must not read the numpy limits
         self._dt = ref.dt
         self._inv_dt = 1.0 / ref.dt  # as the numpy path computes it
         self._method = method
@@ -462,7 +463,7 @@ class AccelerationBounds:
     def _state(self, x: Any, name: str) -> torch.Tensor:
         if not isinstance(x, torch.Tensor):
             raise TypeError(f"Expected {name} to be a torch.Tensor, got {type(x).__name__}")
-        n = self._limits.n
+        n = self._n
         if x.ndim == 0 or x.shape[-1] != n:
             raise StateError(f"Expected {name} to have shape (..., {n}), got {tuple(x.shape)}")
         if not x.is_floating_point():

@@ -113,12 +113,13 @@ def test_shielded_reach_never_violates(compile):
     gen = torch.Generator().manual_seed(0)
     bare = make_torch_panda_reach(512, seed=3, w_max=w, disturbance="uniform", tol=0.0)
     bare.reset(seed=3)
-    for k in range(150):
-        a = torch.rand(512, 7, generator=gen) * 2 - 1
-        if k % 2:
-            a = torch.sign(a)
-        sh.step(a)
-        bare.step(a)
+    with torch.inference_mode():  # as rsl_rl collects (a compiled graph once broke here)
+        for k in range(150):
+            a = torch.rand(512, 7, generator=gen) * 2 - 1
+            if k % 2:
+                a = torch.sign(a)
+            sh.step(a)
+            bare.step(a)
     assert int(env.violations.sum()) == 0
     assert int(bare.violations.sum()) > 1000
 
