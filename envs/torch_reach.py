@@ -30,8 +30,9 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
 
     Observation (float, ``2 n + 6``): ``[q_n, dq / dq_max, ee, target - ee]`` with
     ``q_n = (q - mid) / half`` over each range; positions in m. Actions as the base
-    class: ``acc = clip(action) * ddq_max``. Start states are viable (sampled in the
-    robust kernel over the whole range); targets are ``chain.position(q_t)`` for
+    class: ``acc = clip(action) * ddq_max``. Start states are viable: sampled in the
+    robust kernel over the whole range, then moved toward the middle by
+    ``init_fraction`` and slowed by ``init_speed`` (both keep a state viable); targets are ``chain.position(q_t)`` for
     ``q_t`` uniform in the central ``target_fraction`` of every range. Both are drawn
     from pools of ``pool_size`` samples made once (so a step computes the forward
     kinematics once, for the reward, and never synchronises with the host).
@@ -48,6 +49,9 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         success_radius: m.
         success_bonus: Reward added per step within ``success_radius``.
         pool_size: Start states and targets drawn once, sampled per episode.
+        init_fraction: Start positions scaled toward the middle of each range (1: the
+            whole range).
+        init_speed: Start velocities scaled by this (1: any viable velocity).
         **kwargs: `TorchDoubleIntegratorEnv`'s (``max_episode_steps``, ``w_max``,
             ``disturbance``, ``device``, ``dtype``, ``seed``, ``tol``).
     """
@@ -63,6 +67,8 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         success_radius: float = 0.05,
         success_bonus: float = 1.0,
         pool_size: int = 65536,
+        init_fraction: float = 0.5,
+        init_speed: float = 0.1,
         **kwargs: Any,
     ) -> None:
         if not isinstance(chain, TorchChain):
@@ -77,6 +83,11 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         self.target_fraction = float(target_fraction)
         self.success_radius = float(success_radius)
         self.success_bonus = float(success_bonus)
+        for name, v in (("init_fraction", init_fraction), ("init_speed", init_speed)):
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"Expected {name} in [0, 1], got {v}")
+        self.init_fraction = float(init_fraction)
+        self.init_speed = float(init_speed)
         if not isinstance(pool_size, int) or pool_size < 1:
             raise ValueError(f"Expected pool_size to be an int >= 1, got {pool_size!r}")
         self.pool_size = pool_size
@@ -102,6 +113,10 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         finally:
             self.num_envs = envs
         mid = (self._q_min64 + self._q_max64) / 2
+        # Viable states moved toward the middle and slowed down stay viable: the distance
+        # to each limit grows and the braking distance shrinks.
+        q = (mid + self.init_fraction * (q.double() - mid)).to(self.dtype)
+        dq = (self.init_speed * dq.double()).to(self.dtype)
         half = (self._q_max64 - self._q_min64) / 2 * self.target_fraction
         q_t = mid + half * (2.0 * self._uniform((size, n)) - 1.0)
         self._pool_q, self._pool_dq = q, dq

@@ -141,7 +141,7 @@ def runner_config(seed: int, iterations: int) -> dict[str, Any]:
             "schedule": "adaptive",
             "gamma": 0.99,
             "lam": 0.95,
-            "entropy_coef": 0.003,
+            "entropy_coef": 0.001,
             "desired_kl": 0.01,
             "max_grad_norm": 1.0,
             "value_loss_coef": 1.0,

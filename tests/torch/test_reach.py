@@ -92,11 +92,26 @@ def test_reach_env_resets_from_the_pool_with_matching_ee():
     assert bool(torch.isin(env.target[:, 0], env._pool_target[:, 0]).all())
 
 
+def test_start_states_are_viable_and_central():
+    from safe_joint_env import AccelerationBounds
+
+    env = make_torch_panda_reach(8, seed=0, pool_size=4096, w_max=1.0)
+    lim = env.joint_limits
+    q, dq = env._pool_q.double().numpy(), env._pool_dq.double().numpy()
+    mid, half = (lim.q_min + lim.q_max) / 2, (lim.q_max - lim.q_min) / 2
+    assert np.all(np.abs(q - mid) <= 0.5 * half + 1e-6)
+    assert np.all(np.abs(dq) <= 0.1 * lim.dq_max + 1e-6)
+    d = AccelerationBounds(lim, 0.05, 1.0).detail(q, dq)
+    assert bool(np.all(d.viable))
+
+
 def test_reach_env_errors(panda):
     with pytest.raises(TypeError, match="Expected chain to be a TorchChain"):
         TorchReachEnv(4, object(), panda.joint_limits, 0.05)
     with pytest.raises(ValueError, match="target_fraction"):
         TorchReachEnv(4, panda.chain, panda.joint_limits, 0.05, target_fraction=0.0)
+    with pytest.raises(ValueError, match=r"Expected init_fraction in \[0, 1\]"):
+        TorchReachEnv(4, panda.chain, panda.joint_limits, 0.05, init_fraction=1.5)
     with pytest.raises(ValueError, match="pool_size"):
         TorchReachEnv(4, panda.chain, panda.joint_limits, 0.05, pool_size=0)
 
