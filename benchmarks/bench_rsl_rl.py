@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 import torch
+from safe_joint_env.train.rsl_rl import RslRlVecEnv, make_env, runner_config
 
 from benchmarks.bench_core import machine
 from benchmarks.bench_torch import git_state
-from safe_joint_env.train.rsl_rl import RslRlVecEnv, make_env, runner_config
 
 
 def main() -> None:
