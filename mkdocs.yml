@@ -46,5 +46,6 @@ nav:
       - The core: api.md
       - Wrappers: api-wrappers.md
       - Torch: api-torch.md
+      - mjlab: api-mjlab.md
       - MuJoCo envs: api-envs.md
       - Command line: cli.md

@@ -2,7 +2,7 @@
 
 Two action terms, each a subclass of mjlab's ``BaseAction`` (scale, offset and clip as
 mjlab's own terms) whose processed action is projected into the robust box of
-[`safe_joint_env.torch.AccelerationBounds`][safe_joint_env.torch.AccelerationBounds]
+[`safe_joint_env.torch.AccelerationBounds`][safe_joint_env.torch._bounds.AccelerationBounds]
 once per policy step (Alg. 3-4 of Zanolli & Del Prete, float32 sound):
 
 - `JointAccelerationActionCfg`: the processed action is a joint acceleration (rad/s^2;
