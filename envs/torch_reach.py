@@ -5,8 +5,8 @@ disturbances, continuous-time violation check) with the end effector of a real a
 forward kinematics in torch (`safe_joint_env.torch.kinematics.TorchChain`, read from
 the MuJoCo model once), targets that are end-effector positions of joint configurations
 sampled in the central part of the ranges (reachable by construction), the reward
-``-distance + success_bonus * [distance < success_radius]``, and ``is_success`` at the
-end of each episode. `make_torch_panda_reach` builds it for the Panda of PandaReach-v0.
+``-distance + success_bonus * [distance < success_radius]``, and ``is_success`` on
+the step that reaches the target (the episode ends there by default). `make_torch_panda_reach` builds it for the Panda of PandaReach-v0.
 """
 
 from __future__ import annotations
@@ -52,6 +52,8 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         init_fraction: Start positions scaled toward the middle of each range (1: the
             whole range).
         init_speed: Start velocities scaled by this (1: any viable velocity).
+        terminate_on_success: End the episode (``terminated``) on the first step within
+            ``success_radius``, as panda-gym and PandaReach-v0's PPO setting.
         **kwargs: `TorchDoubleIntegratorEnv`'s (``max_episode_steps``, ``w_max``,
             ``disturbance``, ``device``, ``dtype``, ``seed``, ``tol``).
     """
@@ -69,6 +71,7 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         pool_size: int = 65536,
         init_fraction: float = 0.5,
         init_speed: float = 0.1,
+        terminate_on_success: bool = True,
         **kwargs: Any,
     ) -> None:
         if not isinstance(chain, TorchChain):
@@ -88,6 +91,7 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
                 raise ValueError(f"Expected {name} in [0, 1], got {v}")
         self.init_fraction = float(init_fraction)
         self.init_speed = float(init_speed)
+        self.terminate_on_success = bool(terminate_on_success)
         if not isinstance(pool_size, int) or pool_size < 1:
             raise ValueError(f"Expected pool_size to be an int >= 1, got {pool_size!r}")
         self.pool_size = pool_size
@@ -148,6 +152,11 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         success = dist < self.success_radius
         reward = -dist + self.success_bonus * success.to(self.dtype)
         return reward, {"distance": dist, "is_success": success}
+
+    def _terminated(self, infos: dict[str, torch.Tensor]) -> torch.Tensor:
+        if self.terminate_on_success:
+            return infos["is_success"]
+        return super()._terminated(infos)
 
 
 def make_torch_panda_reach(num_envs: int, **kwargs: Any) -> TorchReachEnv:

@@ -87,6 +87,7 @@ class RslRlVecEnv:
         viol = int(infos["violation"].sum())
         self.violations += viol
         log: dict[str, Any] = {"/shield/violations": float(self.violations)}
+        # rsl_rl bootstraps time-outs only; a success is a true termination.
         if "shield_intervened" in infos:
             log["/shield/intervened"] = infos["shield_intervened"].float().mean()
         ended = int(done.sum())

@@ -196,6 +196,10 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         """Reward of the step just taken (state already advanced) and task infos."""
         return -torch.linalg.vector_norm(self.q - self.target, dim=-1), {}
 
+    def _terminated(self, infos: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Which sub-envs end their episode on this step's outcome (none here)."""
+        return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+
     def disturbance_for(self, acc: torch.Tensor) -> torch.Tensor:
         """The disturbance of this step for commanded accelerations ``acc``, (num_envs, n)."""
         d = self.disturbance
@@ -250,22 +254,23 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         self.violations += violation.to(torch.int64)
         self.steps += 1
         reward, task_infos = self._reward(acc)
-        terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        truncated = self.steps >= self.max_episode_steps
+        terminated = self._terminated(task_infos)
+        truncated = (self.steps >= self.max_episode_steps) & ~terminated
+        ended = terminated | truncated
         final_obs = self._obs()
         # SAME_STEP autoreset without host synchronisation: fresh states, kept where done.
         q0, dq0, t0 = self._sample()
-        done = truncated[:, None]
+        done = ended[:, None]
         self.q = torch.where(done, q0, self.q)
         self.dq = torch.where(done, dq0, self.dq)
         self.target = torch.where(done, t0, self.target)
-        self.steps = torch.where(truncated, 0, self.steps)
+        self.steps = torch.where(ended, 0, self.steps)
         infos = {
             "violation": violation,
             "violation_excess": excess,
             "disturbance": w,
             "final_obs": final_obs,
-            "_final_obs": truncated,
+            "_final_obs": ended,
             **task_infos,
         }
         return self._obs(), reward, terminated, truncated, infos

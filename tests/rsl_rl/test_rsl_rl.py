@@ -19,13 +19,15 @@ def test_vecenv_protocol():
     assert (vec.num_envs, vec.num_actions, vec.max_episode_length) == (32, 7, 100)
     obs = vec.get_observations()
     assert obs["actor"].shape == (32, 20) and obs["critic"].shape == (32, 20)
+    ended = torch.zeros(32, dtype=torch.bool)
     for _ in range(100):
         obs, rew, done, extras = vec.step(torch.rand(32, 7) * 2 - 1)
+        assert bool((extras["time_outs"] <= done).all())  # a time-out is a done
+        assert bool((vec.last_infos["is_success"] <= done).all())  # success ends it
+        ended |= done
     assert rew.shape == (32,) and done.dtype == torch.bool
-    assert bool(done.all()) and bool(extras["time_outs"].all())  # episodes of 100 steps
-    assert vec.episodes == 32 and "/task/success" in extras["log"]
+    assert bool(ended.all()) and vec.episodes >= 32  # episodes of at most 100 steps
     assert vec.violations == 0 and extras["log"]["/shield/violations"] == 0.0
-    assert int(vec.episode_length_buf.max()) == 0
 
 
 def test_make_env_refuses_unknown_shield():

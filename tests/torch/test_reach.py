@@ -71,11 +71,13 @@ def test_reach_env_observation_and_info(panda):
     ee = env.chain.position(env.q)
     torch.testing.assert_close(obs[:, 14:17], ee)
     torch.testing.assert_close(obs[:, 17:20], env.target - ee)
-    obs, rew, _, _, infos = env.step(torch.zeros(256, 7))
+    obs, rew, term, _, infos = env.step(torch.zeros(256, 7))
     ee = env.chain.position(env.q)
-    torch.testing.assert_close(obs[:, 14:17], ee)  # no reset: FK of the stepped state
-    dist = torch.linalg.vector_norm(env.target - ee, dim=-1)
-    torch.testing.assert_close(infos["distance"], dist)
+    keep = ~term  # a success ends the episode (the obs is then a fresh start)
+    torch.testing.assert_close(obs[keep, 14:17], ee[keep])  # FK of the stepped state
+    torch.testing.assert_close(term, infos["is_success"])
+    dist = infos["distance"]
+    torch.testing.assert_close(dist[keep], torch.linalg.vector_norm(env.target - ee, dim=-1)[keep])
     torch.testing.assert_close(rew, -dist + (dist < 0.05).float())
     assert infos["is_success"].dtype == torch.bool
 
@@ -83,9 +85,11 @@ def test_reach_env_observation_and_info(panda):
 def test_reach_env_resets_from_the_pool_with_matching_ee():
     env = make_torch_panda_reach(64, seed=0, pool_size=512, max_episode_steps=3)
     env.reset(seed=0)
+    ended = torch.zeros(64, dtype=torch.bool)
     for _ in range(3):
-        obs, _, _, trunc, _ = env.step(torch.rand(64, 7) * 2 - 1)
-    assert bool(trunc.all())
+        obs, _, term, trunc, _ = env.step(torch.rand(64, 7) * 2 - 1)
+        ended |= term | trunc
+    assert bool(ended.all()) and bool(trunc.any())
     torch.testing.assert_close(obs[:, 14:17], env.chain.position(env.q))  # fresh episodes
     assert int(env.steps.max()) == 0
     # targets are reachable: the FK of a configuration inside the ranges
