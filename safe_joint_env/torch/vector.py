@@ -114,17 +114,15 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
                 )
             env_dtype = getattr(base, "dtype", None)
             sim_dtype = torch.float32 if env_dtype == torch.float32 else None
+        self._compile = False
         self.bounds = AccelerationBounds(
             limits, self.dt, w_max, method, bound=bound, device=device, dtype=dtype,
             sim_dtype=sim_dtype,
         )  # fmt: skip
         if not isinstance(compile, bool):
             raise TypeError(f"Expected compile to be a bool, got {type(compile).__name__}")
-        self._project = (
-            torch.compile(self.bounds.project, fullgraph=True, dynamic=False)
-            if compile
-            else self.bounds.project
-        )
+        self._compile = compile
+        self.bounds = self.bounds  # builds the projection (compiled if asked)
         dev, dty = self.bounds.device, self.bounds.dtype
         self._ddq = torch.as_tensor(np.array(limits.ddq_max), dtype=dty, device=dev)
         self._to_acc = getattr(base, "action_to_acc", None)
@@ -156,6 +154,21 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if self._state_fn is not None:
             return self._state_fn(self.env)
         return self.env.unwrapped.joint_state()
+
+    @property
+    def bounds(self) -> AccelerationBounds:
+        """The box the shield projects into; assigning one rebuilds the projection."""
+        return self._bounds
+
+    @bounds.setter
+    def bounds(self, value: AccelerationBounds) -> None:
+        if not isinstance(value, AccelerationBounds):
+            raise TypeError(f"Expected an AccelerationBounds, got {type(value).__name__}")
+        self._bounds = value
+        project = value.project
+        if self._compile:
+            project = torch.compile(project, fullgraph=True, dynamic=False)
+        self._project = project
 
     def shield(self, actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The actions to execute for the agent's ``actions`` (num_envs, n), and the info."""

@@ -161,3 +161,21 @@ def test_project_is_shield_and_detail(panda):
 def test_compile_flag_is_checked(panda):
     with pytest.raises(TypeError, match="Expected compile to be a bool"):
         TorchJointLimitShield(panda, compile="yes")
+
+
+def test_assigned_bounds_are_used(panda):
+    """Replacing ``bounds`` changes what the shield projects into."""
+    from safe_joint_env.torch import AccelerationBounds
+
+    env = make_torch_panda_reach(4, seed=0, pool_size=64)
+    sh = TorchJointLimitShield(env)
+    sh.reset(seed=0)
+    lim = env.joint_limits
+    env.q = torch.tensor(lim.q_max - 0.05, dtype=torch.float32).expand(4, 7).clone()
+    env.dq = torch.full((4, 7), 0.5)  # moving into the upper limits: the box binds
+    wide, _ = sh.shield(torch.ones(4, 7))
+    sh.bounds = AccelerationBounds(panda.joint_limits, 0.05, 2.0)  # a larger w_max: narrower
+    narrow, _ = sh.shield(torch.ones(4, 7))
+    assert bool((narrow <= wide).all()) and bool((narrow < wide).any())
+    with pytest.raises(TypeError, match="Expected an AccelerationBounds"):
+        sh.bounds = None
