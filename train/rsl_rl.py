@@ -181,7 +181,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "command.txt").write_text(shlex.join([sys.executable, "-m", __name__, *sys.argv[1:]]))
+    module = __spec__.name if __spec__ is not None else __name__  # not "__main__" under -m
+    (out / "command.txt").write_text(shlex.join([sys.executable, "-m", module, *sys.argv[1:]]))
     (out / "config.json").write_text(
         json.dumps(
             {"args": vars(args), "runner": runner_config(args.seed, args.iterations)}, indent=1

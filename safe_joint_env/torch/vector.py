@@ -54,8 +54,9 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             (default ``"env"``: the env's ``dtype``; float32 covers the rounding of a
             float32 zero-order-hold step). None: the env applies commands exactly.
         state_fn: ``state_fn(env) -> (q, dq)`` when the env has no ``joint_state()``.
-        compile: Run the box and projection as one ``torch.compile(fullgraph=True)``
-            graph (inductor; the first step compiles, about a minute on a CPU).
+        compile: Run the box, the projection, the action round trip and the infos as one
+            ``torch.compile(fullgraph=True)`` graph (inductor; the first step compiles,
+            about a minute on a CPU).
 
     Raises:
         TypeError: the action space is not a Box, or ``limits`` not a JointLimits.
@@ -165,10 +166,11 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(value, AccelerationBounds):
             raise TypeError(f"Expected an AccelerationBounds, got {type(value).__name__}")
         self._bounds = value
-        project = value.project
+        self._project = value.project
+        core = self._core
         if self._compile:
-            project = torch.compile(project, fullgraph=True, dynamic=False)
-        self._project = project
+            core = torch.compile(core, fullgraph=True, dynamic=False)
+        self._shield_core = core
 
     def shield(self, actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The actions to execute for the agent's ``actions`` (num_envs, n), and the info."""
@@ -178,6 +180,12 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         if tuple(actions.shape) != shape:
             raise ValueError(f"Expected actions of shape {shape}, got {tuple(actions.shape)}")
         q, dq = self._read()
+        return self._shield_core(q, dq, actions, self._resetting)
+
+    def _core(
+        self, q: torch.Tensor, dq: torch.Tensor, actions: torch.Tensor, resetting: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Box, projection, action round trip and infos: one graph under ``compile``."""
         proposed = self._to_acc(actions)
         applied, d = self._project(q, dq, proposed)  # clip, non-finite -> braking
         out = self._to_action(applied)
@@ -189,7 +197,7 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
             toward = torch.where(above, -torch.inf, torch.inf).to(out.dtype)
             out = torch.where(above | (back < d.lower), torch.nextafter(out, toward), out)
         diff = torch.nan_to_num((applied - proposed) / self._ddq, nan=1.0, posinf=1.0, neginf=1.0)
-        active = ~self._resetting
+        active = ~resetting
         info = {
             "shield_intervened": (diff != 0.0).any(dim=-1) & active,
             "shield_correction": torch.linalg.vector_norm(diff, dim=-1) * active,

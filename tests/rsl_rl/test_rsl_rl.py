@@ -44,7 +44,8 @@ def test_ppo_iterations_write_the_run_folder(tmp_path, shield):
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved == json.loads(json.dumps(m))
     assert m["env_steps"] == 2 * 24 * 64 and m["eval_episodes"] == 64
-    assert (tmp_path / "command.txt").exists() and (tmp_path / "config.json").exists()
+    assert "-m safe_joint_env.train.rsl_rl" in (tmp_path / "command.txt").read_text()
+    assert (tmp_path / "config.json").exists()
     if shield == "robust":
         assert m["train_violations"] == 0 and m["eval_violations"] == 0
     else:
