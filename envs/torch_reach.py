@@ -138,9 +138,9 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         return self._pool_q[i], self._pool_dq[i], self._pool_target[k]
 
     def _obs(self) -> torch.Tensor:
-        # Fresh episodes (steps == 0) start at a pooled state whose FK is known; the others
-        # are where the step's reward left them.
-        fresh = (self.steps == 0)[:, None]
+        # Fresh episodes start at a pooled state whose FK is known; the others are where
+        # the step's reward left them (not read from `steps`, which rsl_rl may rewrite).
+        fresh = self.fresh[:, None]
         self.ee = torch.where(fresh, self._ee_sampled, self._ee_stepped)
         q_n = (self.q - self._mid) / self._half
         return torch.cat([q_n, self.dq / self._dq_scale, self.ee, self.target - self.ee], dim=-1)

@@ -89,6 +89,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
 
     Attributes:
         violations: Cumulative number of steps with a violation, per sub-env (int64).
+        fresh: Which sub-envs start a new episode at the current state (bool).
         joint_limits, dt: As given.
     """
 
@@ -160,6 +161,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         self.target = torch.zeros(shape, dtype=dtype, device=self.device)
         self.steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.violations = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self.fresh = torch.ones(num_envs, dtype=torch.bool, device=self.device)
 
     # ------------------------------------------------------------------ helpers
     def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -224,6 +226,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
             self._gen.manual_seed(int(seed if isinstance(seed, int) else seed[0]))
         self.q, self.dq, self.target = self._sample()
         self.steps.zero_()
+        self.fresh = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         return self._obs(), {}
 
     def step(
@@ -265,6 +268,7 @@ class TorchDoubleIntegratorEnv(VectorEnv):
         self.dq = torch.where(done, dq0, self.dq)
         self.target = torch.where(done, t0, self.target)
         self.steps = torch.where(ended, 0, self.steps)
+        self.fresh = ended  # sub-envs whose state was just reset
         infos = {
             "violation": violation,
             "violation_excess": excess,

@@ -30,6 +30,18 @@ def test_vecenv_protocol():
     assert vec.violations == 0 and extras["log"]["/shield/violations"] == 0.0
 
 
+def test_random_episode_lengths_keep_the_observation_right():
+    """rsl_rl's init_at_random_ep_len rewrites episode_length_buf; the FK must not care."""
+    env = make_env(32, "none", 0.0, 0, compile=False)
+    vec = RslRlVecEnv(env)
+    vec.episode_length_buf = torch.randint(0, 100, (32,))
+    vec.episode_length_buf[:4] = 0  # mid-episode states with a zero step count
+    for _ in range(5):
+        obs, *_ = vec.step(torch.rand(32, 7) * 2 - 1)
+        base = env.unwrapped
+        torch.testing.assert_close(obs["actor"][:, 14:17], base.chain.position(base.q))
+
+
 def test_make_env_refuses_unknown_shield():
     with pytest.raises(ValueError, match="Expected shield to be one of"):
         make_env(4, "naive", 0.0, 0)
