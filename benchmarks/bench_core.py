@@ -41,6 +41,15 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+def emit(lines: list[str], out: str | None) -> None:
+    """Print a Markdown report and, with ``out``, write it there."""
+    text = "\n".join(lines) + "\n"
+    print(text, end="")
+    if out:
+        with open(out, "w") as f:
+            f.write(text)
+
+
 def viable_states(rng, m, w):
     brake = PANDA.ddq_max - w
     q = rng.uniform(PANDA.q_min, PANDA.q_max, (m, 7))

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from mjlab.envs import ManagerBasedRlEnv
 
-from benchmarks.bench_core import machine
+from benchmarks.bench_core import emit, machine
 from benchmarks.bench_torch import git_state
 from safe_joint_env.mjlab import panda_reach_env_cfg
 
@@ -122,11 +122,7 @@ def main() -> None:
         "Warp's inverse dynamics once per substep; the unshielded baseline uses the same "
         "term without the projection.",
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

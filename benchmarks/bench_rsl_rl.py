@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from safe_joint_env.train.rsl_rl import RslRlVecEnv, make_env, runner_config
 
-from benchmarks.bench_core import machine
+from benchmarks.bench_core import emit, machine
 from benchmarks.bench_torch import git_state
 
 
@@ -48,7 +48,7 @@ def main() -> None:
             runners[shield].learn(num_learning_iterations=1)
             rate[shield].append(steps / (time.perf_counter() - t0))
     ratio = [a / b for a, b in zip(rate["robust"], rate["none"], strict=True)]
-    text = "\n".join(
+    emit(
         [
             "# rsl_rl PPO on the torch Panda reach: shielded vs unshielded throughput",
             "",
@@ -68,12 +68,9 @@ def main() -> None:
             "",
             f"Shielded / unshielded per round: median {np.median(ratio):.3f} "
             f"(min {min(ratio):.3f}, max {max(ratio):.3f}).",
-        ]
+        ],
+        args.out,
     )
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from benchmarks.bench_core import PANDA, machine
+from benchmarks.bench_core import PANDA, emit, machine
 from safe_joint_env import AccelerationBounds as NpBounds
 from safe_joint_env import JointLimits, max_disturbance
 from safe_joint_env.torch import AccelerationBounds
@@ -263,11 +263,7 @@ def main() -> None:
         "",
     ]
     out += tightening(args.states)
-    text = "\n".join(out) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text)
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

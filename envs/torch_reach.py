@@ -111,11 +111,7 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
     def _build_pools(self) -> None:
         """Draw the pools of start states and targets, with their end-effector positions."""
         n, size = self.joint_limits.n, self.pool_size
-        envs, self.num_envs = self.num_envs, size  # the base sampler draws num_envs rows
-        try:
-            q, dq, _ = super()._sample()
-        finally:
-            self.num_envs = envs
+        q, dq, _ = super()._sample(size)
         mid = (self._q_min64 + self._q_max64) / 2
         # Viable states moved toward the middle and slowed down stay viable: the distance
         # to each limit grows and the braking distance shrinks.
@@ -127,13 +123,11 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
         self._pool_ee = self.chain.position(q).to(self.dtype)
         self._pool_target = self.chain.position(q_t).to(self.dtype)
 
-    def _sample(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _sample(self, rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Start states and targets for every env, drawn from the pools (no FK per step)."""
-        if not hasattr(self, "_pool_q"):
-            self._build_pools()
-        size = self.pool_size
-        i = torch.randint(size, (self.num_envs,), generator=self._gen, device=self.device)
-        k = torch.randint(size, (self.num_envs,), generator=self._gen, device=self.device)
+        size, m = self.pool_size, self.num_envs if rows is None else rows
+        i = torch.randint(size, (m,), generator=self._gen, device=self.device)
+        k = torch.randint(size, (m,), generator=self._gen, device=self.device)
         self._ee_sampled = self._pool_ee[i]
         return self._pool_q[i], self._pool_dq[i], self._pool_target[k]
 

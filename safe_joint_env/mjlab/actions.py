@@ -26,6 +26,7 @@ it per env as a reward-term cost. Both also write ``Shield/*`` scalars into
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -340,8 +341,6 @@ class JointAccelerationAction(ShieldedJointAction):
 
 def _replace_scale(cfg: JointAccelerationActionCfg) -> JointAccelerationActionCfg:
     """A copy of ``cfg`` whose scale is ``ddq_max`` (as mjlab's ``{regex: value}``)."""
-    import dataclasses
-
     ddq = cfg.ddq_max
     if isinstance(ddq, (int, float)):
         scale: float | dict[str, float] = float(ddq)

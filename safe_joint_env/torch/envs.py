@@ -180,9 +180,9 @@ class TorchDoubleIntegratorEnv(VectorEnv):
     def _uniform(self, shape: tuple[int, ...]) -> torch.Tensor:
         return torch.rand(shape, generator=self._gen, dtype=torch.float64, device=self.device)
 
-    def _sample(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Fresh viable states and targets for every sub-env (float64 -> dtype, inward)."""
-        shape = (self.num_envs, self.joint_limits.n)
+    def _sample(self, rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Fresh viable states and targets, ``rows`` of them (default: one per sub-env)."""
+        shape = (self.num_envs if rows is None else rows, self.joint_limits.n)
         lo, hi = self._q_min64, self._q_max64
         q = lo + (hi - lo) * self._uniform(shape)
         v_hi = torch.minimum(self._dq_max64, torch.sqrt(2.0 * self._brake0 * (hi - q)))

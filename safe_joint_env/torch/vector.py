@@ -115,15 +115,13 @@ class TorchJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
                 )
             env_dtype = getattr(base, "dtype", None)
             sim_dtype = torch.float32 if env_dtype == torch.float32 else None
-        self._compile = False
-        self.bounds = AccelerationBounds(
-            limits, self.dt, w_max, method, bound=bound, device=device, dtype=dtype,
-            sim_dtype=sim_dtype,
-        )  # fmt: skip
         if not isinstance(compile, bool):
             raise TypeError(f"Expected compile to be a bool, got {type(compile).__name__}")
         self._compile = compile
-        self.bounds = self.bounds  # builds the projection (compiled if asked)
+        self.bounds = AccelerationBounds(  # the setter builds the (compiled) projection
+            limits, self.dt, w_max, method, bound=bound, device=device, dtype=dtype,
+            sim_dtype=sim_dtype,
+        )  # fmt: skip
         dev, dty = self.bounds.device, self.bounds.dtype
         self._ddq = torch.as_tensor(np.array(limits.ddq_max), dtype=dty, device=dev)
         self._to_acc = getattr(base, "action_to_acc", None)
