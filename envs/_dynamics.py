@@ -228,10 +228,16 @@ class TorqueStep:
         dt: float,
         frame_skip: int,
         model_error: ModelError | None,
+        tau_max: NDArray[np.float64] | None = None,
     ) -> None:
         self.joints = joints
         self.dt = float(dt)
         self.frame_skip = int(frame_skip)
+        # Torque limits per dof (inf where none): the applied force is clipped to them.
+        self._lim = np.full(model.nv, np.inf)
+        if tau_max is not None:
+            self._lim[joints.dadr] = tau_max
+        self._demand = np.zeros(model.nv)
         self.compiled = _substeps.AVAILABLE and hasattr(model, "_address")
         self.ctrl_model: mujoco.MjModel | None = None
         self.ctrl_data: mujoco.MjData | None = None
@@ -257,12 +263,15 @@ class TorqueStep:
         warn = d.warning
         counts = [warn[w].number for w in _BAD_WARNINGS]
         t_end = d.time + self.frame_skip * m.opt.timestep
+        lim, demand = self._lim, self._demand
+        demand[:] = 0.0
         if not self.compiled:
             self._python_substeps(m, d, acc_full, lo, hi, vmax, err, vprev)
         elif cm is None:
             _substeps.exact_substeps(
                 m._address, d._address, self.frame_skip, self._tau, acc_full, d.qfrc_bias,
                 d.qfrc_passive, d.qfrc_applied, d.qpos, d.qvel, qa, da, inv_h, lo, hi, vmax, err, vprev,
+                lim, demand,
             )  # fmt: skip
         else:
             if cd is None:  # set together with cm in __init__
@@ -270,7 +279,7 @@ class TorqueStep:
             _substeps.inverse_substeps(
                 m._address, d._address, cm._address, cd._address, self.frame_skip, acc_full,
                 d.qfrc_applied, d.qpos, d.qvel, cd.qpos, cd.qvel, cd.qacc, cd.qfrc_inverse, qa, da,
-                inv_h, lo, hi, vmax, err, vprev,
+                inv_h, lo, hi, vmax, err, vprev, lim, demand,
             )  # fmt: skip
         mujoco.mj_kinematics(m, d)
         dt = self.dt
@@ -295,7 +304,14 @@ class TorqueStep:
             "acc_error_max": err,
             "q_zoh_error": zoh_error,
             "physics_unstable": unstable,
+            "torque_demand_abs_max": demand[da].copy(),
+            "torque_saturated": demand[da] > lim[da],
         }
+
+    def _clip(self, applied: NDArray[np.float64]) -> None:
+        """Clip the forces to the torque limits in place, keeping the largest demand."""
+        np.maximum(self._demand, np.abs(applied), out=self._demand)
+        np.clip(applied, -self._lim, self._lim, out=applied)
 
     def _python_substeps(
         self, m: mujoco.MjModel, d: mujoco.MjData, acc_full: NDArray[np.float64], lo: NDArray,
@@ -325,6 +341,7 @@ class TorqueStep:
                 mul_m(m, d, tau, acc_full)
                 add(tau, bias, out=tau)
                 sub(tau, passive, out=applied)
+                self._clip(applied)
                 step2(m, d)
             else:
                 # The controller's (perturbed) model computes the forces.
@@ -333,6 +350,7 @@ class TorqueStep:
                 cd.qacc[:] = acc_full
                 mujoco.mj_inverse(cm, cd)
                 applied[:] = cd.qfrc_inverse
+                self._clip(applied)
                 mujoco.mj_step(m, d)
             q, v = qpos[qa], qvel[da]
             np.minimum(lo, q, out=lo)
@@ -351,10 +369,11 @@ def make_step(
     frame_skip: int,
     limits: JointLimits,
     model_error: ModelError | None,
+    tau_max: NDArray[np.float64] | None = None,
 ) -> Any:
     """The strategy for ``dynamics`` (``"kinematic"``/``"torque"``) and ``endstops``."""
     if dynamics == "torque":
-        return TorqueStep(model, joints, dt, frame_skip, model_error)
+        return TorqueStep(model, joints, dt, frame_skip, model_error, tau_max)
     if endstops:
         return EndStopStep(joints, dt, frame_skip, limits)
     return KinematicStep(joints, dt)

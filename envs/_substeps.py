@@ -116,19 +116,29 @@ def _load() -> None:
             vprev[j] = v
 
     @numba.njit(cache=False)
+    def _clamp(applied, lim, demand):  # pragma: no cover
+        # The actuators' torque limits: the force applied is the demand clipped to
+        # +-lim; the largest |demand| per dof is kept (above lim: saturated).
+        for i in range(applied.shape[0]):
+            x = applied[i]
+            demand[i] = max(abs(x), demand[i])
+            applied[i] = min(max(x, -lim[i]), lim[i])
+
+    @numba.njit(cache=False)
     def _exact(m_ptr, d_ptr, n_sub, tau, acc, bias, passive, applied, qpos, qvel, qa, da, inv_h,
-               lo, hi, vmax, err, vprev):  # pragma: no cover  # fmt: skip
+               lo, hi, vmax, err, vprev, lim, demand):  # pragma: no cover  # fmt: skip
         for _ in range(n_sub):
             step1(m_ptr, d_ptr)
             mul_m(m_ptr, d_ptr, tau.ctypes.data, acc.ctypes.data)
             for i in range(tau.shape[0]):
                 applied[i] = tau[i] + bias[i] - passive[i]
+            _clamp(applied, lim, demand)
             step2(m_ptr, d_ptr)
             _track(qpos, qvel, qa, da, acc, inv_h, lo, hi, vmax, err, vprev)
 
     @numba.njit(cache=False)
     def _inverse(m_ptr, d_ptr, cm_ptr, cd_ptr, n_sub, acc, applied, qpos, qvel, c_qpos, c_qvel, c_qacc, c_frc,
-                 qa, da, inv_h, lo, hi, vmax, err, vprev):  # pragma: no cover  # fmt: skip
+                 qa, da, inv_h, lo, hi, vmax, err, vprev, lim, demand):  # pragma: no cover  # fmt: skip
         for _ in range(n_sub):
             for i in range(qpos.shape[0]):
                 c_qpos[i] = qpos[i]
@@ -138,6 +148,7 @@ def _load() -> None:
             inverse(cm_ptr, cd_ptr)
             for i in range(qvel.shape[0]):
                 applied[i] = c_frc[i]
+            _clamp(applied, lim, demand)
             step(m_ptr, d_ptr)
             _track(qpos, qvel, qa, da, acc, inv_h, lo, hi, vmax, err, vprev)
 

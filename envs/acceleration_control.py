@@ -30,6 +30,7 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from numpy.typing import ArrayLike, NDArray
 from safe_joint_env.envs.reach import ModelError, torque_mode_w_max
+from safe_joint_env.envs.torque import TorqueCertificate, certified_limits
 
 from safe_joint_env.bounds import AccelerationBounds, max_disturbance
 from safe_joint_env.limits import JointLimits
@@ -289,6 +290,13 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
         model_error: Errors of the controller's model (`ModelError` or its
             fields as a mapping); None: the controller uses an exact copy.
         control: ``"substep"`` or ``"hold"`` (see above).
+        tau_max: Joint torque limits, N m (scalar or (n,)): ``joint_limits.ddq_max``
+            becomes the largest multiple (at most 1) of ``ddq_max`` that
+            [`certify_ddq_max`][safe_joint_env.envs.torque.certify_ddq_max] proves the
+            torques can realise at every state of the joint box (the model's degrees of
+            freedom must be exactly the selected joints), and is the action scale.
+            ``torque_certificate`` keeps the certificate.
+        w_max: Disturbance bound the certificate covers, rad/s^2 (the shield's ``w_max``).
 
     The controls applied are the ones computed here, even if the env's ``step``
     transforms its action before stepping MuJoCo (a warning says so once); a
@@ -312,6 +320,8 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
         joints: Sequence[str] | None = None,
         model_error: ModelError | Mapping[str, float] | None = None,
         control: ControlMode = "substep",
+        tau_max: ArrayLike | None = None,
+        w_max: ArrayLike = 0.0,
     ) -> None:
         if not isinstance(env.action_space, spaces.Box):
             raise TypeError(
@@ -331,6 +341,8 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
             joints=joints,
             model_error=model_error,
             control=control,
+            tau_max=tau_max,
+            w_max=w_max,
         )
         gym.Wrapper.__init__(self, env)
         _refuse_action_wrappers(env)
@@ -359,6 +371,12 @@ class AccelerationControl(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ddq_max,
             names=ac.names,
         )
+        #: The torque certificate of ``joint_limits.ddq_max`` (``tau_max`` given), else None.
+        self.torque_certificate: TorqueCertificate | None = None
+        if tau_max is not None:
+            self.joint_limits, self.torque_certificate = certified_limits(
+                m, self.joint_limits, tau_max, w_max=w_max
+            )
         self.joint_names: tuple[str, ...] = ac.names
         self.dt: float = float(base.dt)
         self.control: ControlMode = control

@@ -135,6 +135,12 @@ class ReachEnv(MujocoEnv):
         timestep: Physics timestep, s.
         dynamics: ``"kinematic"`` or ``"torque"``.
         model_error: Controller-model errors for ``"torque"``.
+        tau_max: Joint torque limits, N m (scalar or (n,)), for ``"torque"``: the
+            forces the inverse dynamics compute are clipped to ``+-tau_max`` (actuator
+            force limits); ``info["torque_saturated"]`` flags the joints whose demand
+            exceeded them, ``info["torque_demand_abs_max"]`` holds the largest demand
+            (N m, every substep). None: unlimited. `safe_joint_env.envs.certify_ddq_max`
+            gives acceleration limits that never saturate.
         package_dirs: ``{package: directory}`` resolving URDF ``package://`` paths.
         action_limit: Largest accepted ``|action|`` in torque mode (multiples of ``ddq_max``).
         on_unstable: ``"terminate"`` or ``"raise"``: what a detected instability does.
@@ -185,6 +191,7 @@ class ReachEnv(MujocoEnv):
         timestep: float = 0.002,
         dynamics: Dynamics = "kinematic",
         model_error: ModelError | Mapping[str, float] | None = None,
+        tau_max: ArrayLike | None = None,
         package_dirs: Mapping[str, str] | None = None,
         action_limit: float = 10.0,
         on_unstable: Literal["terminate", "raise"] = "terminate",
@@ -310,9 +317,12 @@ class ReachEnv(MujocoEnv):
         self._target_mocap = self.model.body(built.target_body).mocapid[0]
         self._ddq_max = self.joint_limits.ddq_max.copy()
         self._dt = float(self.dt)  # the control period, s (MujocoEnv's dt is a property)
+        self.tau_max: NDArray[np.float64] | None = _check_tau_max(
+            tau_max, dynamics, self.joint_names
+        )
         self._physics = _dynamics.make_step(
             dynamics, self.endstops, self.model, joints, self._dt, frame_skip,
-            self.joint_limits, model_error,
+            self.joint_limits, model_error, self.tau_max,
         )  # fmt: skip
         lo, hi = _task.finite_range(self.joint_limits)
         self._mid, self._half = 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -799,6 +809,27 @@ def _build(
         mujoco.mjtDisableBit.mjDSBL_EULERDAMP | mujoco.mjtDisableBit.mjDSBL_CONTACT
     )
     return _Built(spec.compile(), q_range, ee_site, "reach_target")
+
+
+def _check_tau_max(
+    tau_max: ArrayLike | None, dynamics: str, names: Sequence[str]
+) -> NDArray[np.float64] | None:
+    """``tau_max`` as a read-only (n,) array, or None; torque mode only."""
+    if tau_max is None:
+        return None
+    if dynamics != "torque":
+        raise ValueError("tau_max only applies to dynamics='torque'")
+    n = len(names)
+    a = np.asarray(tau_max, dtype=np.float64)
+    if a.ndim > 1 or (a.ndim == 1 and a.shape != (n,)):
+        raise ValueError(f"Expected tau_max to be a scalar or of shape ({n},), got {a.shape}")
+    a = np.broadcast_to(a, (n,)).copy()
+    bad = ~(a > 0.0)
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"Expected tau_max > 0 for joint {names[j]!r}, got {a[j]}")
+    a.flags.writeable = False
+    return a
 
 
 def _resolve_limits(

@@ -36,6 +36,7 @@ __all__ = [
     "JOINT_Q_MIN",
     "LEAN_KEYS",
     "REWARD_TASK",
+    "TORQUE_DEMAND_ABS_MAX",
     "TORQUE_SATURATED",
     "VELOCITY_SATURATED",
     "DisturbanceInfo",
@@ -53,6 +54,7 @@ JOINT_Q_MIN = "joint_q_min"
 JOINT_Q_MAX = "joint_q_max"
 JOINT_DQ_ABS_MAX = "joint_dq_abs_max"
 TORQUE_SATURATED = "torque_saturated"
+TORQUE_DEMAND_ABS_MAX = "torque_demand_abs_max"
 ENDSTOP_HIT = "endstop_hit"
 ENDSTOP_IMPACT_SPEED = "endstop_impact_speed"
 VELOCITY_SATURATED = "velocity_saturated"
@@ -81,6 +83,9 @@ class EnvStepInfo(TypedDict, total=False):
     """The largest ``|velocity|`` each joint reached within the step, rad/s."""
     torque_saturated: NDArray[np.bool_]
     """Torque-driven envs: an actuator hit its force limit (the command was not realised)."""
+    torque_demand_abs_max: NDArray[np.float64]
+    """``ReachEnv(dynamics="torque")``: the largest ``|joint torque|`` the command needed
+    within the step (before the clip to ``tau_max``, if any), N m."""
     endstop_hit: NDArray[np.bool_]
     """``endstops=True``: the joint hit its hard stop this step."""
     endstop_impact_speed: NDArray[np.float64]

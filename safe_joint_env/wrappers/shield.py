@@ -116,6 +116,12 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             ``disturbance_over_budget``), leaving out the per-step arrays of the box,
             proposal and active constraints that training does not read (the cheaper
             shield for training; the same applied actions).
+        tau_max: Joint torque limits, N m (scalar or (n,)), of a MuJoCo env whose
+            degrees of freedom are exactly the shield's joints: ``ddq_max`` is lowered
+            to what [`certify_ddq_max`][safe_joint_env.envs.torque.certify_ddq_max]
+            proves the torques can realise over the whole joint box, for accelerations
+            up to ``ddq_max + w_max`` (``torque_certificate`` keeps the certificate;
+            the action scale stays the env's). Needs the ``envs`` extra.
 
     ``info`` keys added on every step (arrays have shape (n,)):
         ``shield_acc_proposed``, ``shield_acc_applied``, ``shield_lower``,
@@ -162,6 +168,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         bound: DisturbanceBound = "paper",
         actions_are_accelerations: bool = False,
         info: InfoMode = "full",
+        tau_max: ArrayLike | None = None,
     ) -> None:
         if not isinstance(env.action_space, gym.spaces.Box):
             raise TypeError(
@@ -185,6 +192,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             bound=bound,
             actions_are_accelerations=actions_are_accelerations,
             info=info,
+            tau_max=tau_max,
         )
         gym.ActionWrapper.__init__(self, env)
         cfg = config_from(
@@ -198,6 +206,15 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             env, limits=limits, dt=dt, state_fn=state_fn, dq_max=dq_max, ddq_max=ddq_max
         )
         self.joint_limits: JointLimits = access.limits
+        #: The torque certificate of ``ddq_max`` (``tau_max`` given), else None.
+        self.torque_certificate: Any = None
+        if tau_max is not None:
+            # Lazy: the certificate needs the env's MuJoCo model (the envs extra).
+            from safe_joint_env.envs.torque import certified_limits
+
+            self.joint_limits, self.torque_certificate = certified_limits(
+                env, access.limits, tau_max, w_max=cfg.w_max
+            )
         self.dt = access.dt
         n = self.joint_limits.n
         shape = env.action_space.shape

@@ -1,0 +1,353 @@
+"""Certified acceleration limits from torque limits (safe_joint_env.envs.torque).
+
+The soundness property under test: over every position sub-box, the bounds of
+``|M_ij|`` and ``|h_i|`` hold at every exact state MuJoCo computes inside it (random
+chains with offset anchors, rotated frames, slide joints, damping; the Panda); the
+certified limits never need more torque than ``tau_max`` at any sampled state; and a
+pendulum's limits equal the hand-derived ones.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from safe_joint_env.envs import torque as T
+from safe_joint_env.envs.torque import (
+    TorqueLimitError,
+    certified_limits,
+    certify_ddq_max,
+    sampled_torque,
+)
+
+from safe_joint_env import JointLimits, JointLimitShield
+
+G = 9.81
+
+
+def pendulum(m: float = 2.0, arm: float = 0.5, inertia: float = 0.01, damping: float = 0.0):
+    """A point-like bob at distance ``arm`` below a hinge about y (gravity -z)."""
+    xml = f"""
+    <mujoco><compiler angle="radian"/><option gravity="0 0 -{G}" timestep="0.002"/>
+      <worldbody><body name="link">
+        <joint name="j" type="hinge" axis="0 1 0" range="-1.5708 1.5708" damping="{damping}"/>
+        <inertial pos="0 0 -{arm}" mass="{m}" diaginertia="{inertia} {inertia} {inertia}"/>
+      </body></worldbody></mujoco>"""
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+def chain_xml(rng: np.random.Generator, n: int, slide: bool) -> str:
+    """A random serial chain: rotated bodies, offset hinge anchors, a slide joint."""
+    body = ""
+    for i in range(n):
+        pos = rng.uniform(-0.3, 0.3, 3)
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        axis = rng.normal(size=3)
+        kind = "slide" if (slide and i == n - 1) else "hinge"
+        anchor = rng.uniform(-0.1, 0.1, 3) if kind == "hinge" else np.zeros(3)
+        rng_txt = "-0.2 0.3" if kind == "slide" else "-2 2.5"
+        inertia = rng.uniform(0.02, 0.035, 3)  # A + B >= C holds
+        body += (
+            f'<body name="b{i}" pos="{pos[0]} {pos[1]} {pos[2]}" '
+            f'quat="{quat[0]} {quat[1]} {quat[2]} {quat[3]}">'
+            f'<joint name="j{i}" type="{kind}" axis="{axis[0]} {axis[1]} {axis[2]}" '
+            f'pos="{anchor[0]} {anchor[1]} {anchor[2]}" range="{rng_txt}" '
+            f'damping="{rng.uniform(0, 0.1)}" armature="{rng.uniform(0, 0.05)}"/>'
+            f'<inertial pos="{rng.uniform(-0.2, 0.2)} {rng.uniform(-0.2, 0.2)} '
+            f'{rng.uniform(-0.2, 0.2)}" mass="{rng.uniform(0.2, 3.0)}" '
+            f'diaginertia="{inertia[0]} {inertia[1]} {inertia[2]}"/>'
+        )
+    body += "</body>" * n
+    return (
+        f'<mujoco><compiler angle="radian"/><option gravity="0.3 -0.2 -{G}" timestep="0.002"/>'
+        f"<worldbody>{body}</worldbody></mujoco>"
+    )
+
+
+def panda_model() -> mujoco.MjModel:
+    import safe_joint_env.envs  # noqa: F401
+
+    return gym.make("SafeJoint/PandaReach-v0", dynamics="torque").unwrapped.model
+
+
+def box_in(lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator, width: float):
+    c = rng.uniform(lo, hi)
+    r = rng.uniform(0.0, width, lo.shape) * (hi - lo)
+    return np.maximum(c - r, lo), np.minimum(c + r, hi)
+
+
+# ---------------------------------------------------------------- soundness
+def check_box(m: mujoco.MjModel, rng: np.random.Generator, width: float, samples: int = 40):
+    ch = T._Chain(m, None)
+    n = len(ch.names)
+    jr = m.jnt_range[[int(m.dof_jntid[k]) for k in ch.dof]]
+    lo, hi = box_in(jr[:, 0], jr[:, 1], rng, width)
+    v = rng.uniform(0.1, 3.0, n)
+    m_b, h_b = T._rnea_bounds(ch, lo[None], hi[None], v)
+    q = rng.uniform(lo, hi, (samples, n))
+    q[0], q[1] = lo, hi  # the corners too
+    dq = rng.choice([-1.0, 1.0], (samples, n)) * v
+    dq[::3] = rng.uniform(-v, v, (len(dq[::3]), n))
+    m_s, h_s = T._point_terms(m, ch, q, dq)
+    tol = 1e-9
+    assert (m_s <= m_b[0] * (1 + tol) + tol).all(), np.max(m_s - m_b[0])
+    assert (h_s <= h_b[0] * (1 + tol) + tol).all(), np.max(h_s - h_b[0])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31),
+    n=st.integers(1, 4),
+    slide=st.booleans(),
+    width=st.sampled_from([0.0, 1e-6, 0.01, 0.1, 0.5]),
+)
+def test_bounds_hold_at_every_sampled_state_of_random_chains(seed, n, slide, width):
+    rng = np.random.default_rng(seed)
+    m = mujoco.MjModel.from_xml_string(chain_xml(rng, n, slide))
+    check_box(m, rng, width)
+
+
+@pytest.mark.parametrize("width", [0.0, 0.02, 0.2, 1.0])
+def test_bounds_hold_on_the_panda(width):
+    m = panda_model()
+    for seed in range(3):
+        check_box(m, np.random.default_rng(seed), width, samples=30)
+
+
+def test_point_bounds_equal_mujoco_on_the_panda():
+    """Zero-width box, zero velocity: M and gravity are MuJoCo's to rounding."""
+    m = panda_model()
+    ch = T._Chain(m, None)
+    q = np.array([0.3, -0.7, 1.1, -2.0, 0.4, 1.9, -0.6])
+    m_b, h_b = T._rnea_bounds(ch, q[None], q[None], np.zeros(7))
+    m_s, h_s = T._point_terms(m, ch, q[None], np.zeros((1, 7)))
+    np.testing.assert_allclose(m_b[0], m_s[0], rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(h_b[0], h_s[0], rtol=1e-9, atol=1e-9)
+
+
+# ------------------------------------------------------------------ pendulum
+@pytest.mark.parametrize(
+    "tau, w, damping, v",
+    [(15.0, 0.0, 0.0, 1.0), (20.0, 1.5, 0.0, 2.0), (12.0, 0.5, 0.3, 3.0)],
+)
+def test_pendulum_limit_is_the_hand_derived_one(tau, w, damping, v):
+    """tau = (m l^2 + I + h b) ddq + m g l sin q + b dq: worst at q = +-pi/2, dq = v."""
+    mass, arm, inertia = 2.0, 0.5, 0.01
+    m = pendulum(mass, arm, inertia, damping)
+    h = m.opt.timestep
+    inertia_eff = mass * arm * arm + inertia + h * damping
+    exact = (tau - mass * G * arm - damping * v) / inertia_eff - w
+    cert = certify_ddq_max(m, tau_max=tau, dq_max=v, w_max=w, ddq_ref=1.0, rtol=0.0)
+    assert cert.certified and cert.method == "interval"
+    assert cert.ddq_max[0] <= exact
+    assert cert.ddq_max[0] == pytest.approx(exact, rel=1e-6)
+    assert cert.torque_bound[0] <= tau
+    assert cert.margin[0] >= 0.0
+    assert cert.gravity_bound[0] == pytest.approx(mass * G * arm + damping * v, rel=1e-9)
+    for arr in (cert.ddq_max, cert.torque_bound, cert.margin):
+        assert not arr.flags.writeable
+
+
+def test_pendulum_gravity_above_the_torque_limit_is_refused():
+    m = pendulum(2.0, 0.5)
+    with pytest.raises(TorqueLimitError, match=r"No positive acceleration limit.*'j'"):
+        certify_ddq_max(m, tau_max=0.9 * 2.0 * G * 0.5, dq_max=1.0)
+    # A smaller range avoids the horizontal pose: then it certifies.
+    cert = certify_ddq_max(m, tau_max=0.9 * 2.0 * G * 0.5, dq_max=1.0, q_min=-0.5, q_max=0.5)
+    assert cert.ddq_max[0] > 0.0
+
+
+def test_torque_limit_error_is_a_value_error():
+    assert issubclass(TorqueLimitError, ValueError)
+
+
+# --------------------------------------------------------- sampled cross-check
+@pytest.mark.parametrize("dq_scale, w", [(1.0, 0.0), (0.5, 1.0), (0.2, 3.0)])
+def test_planar_certificate_is_never_beaten_by_sampling(dq_scale, w):
+    import safe_joint_env.envs  # noqa: F401
+
+    env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque")
+    lim = env.unwrapped.joint_limits
+    tau = np.array([12.0, 6.0, 1.5])
+    v = lim.dq_max * dq_scale
+    cert = certify_ddq_max(env, tau_max=tau, dq_max=v, w_max=w, ddq_ref=lim.ddq_max)
+    est = certify_ddq_max(env, tau_max=tau, dq_max=v, w_max=w, ddq_ref=lim.ddq_max, method="sample")
+    assert not est.certified
+    assert 0.0 < cert.scale <= est.scale
+    assert cert.scale >= 0.9 * est.scale  # tight: within 10 % of the sampled minimum
+    assert (cert.torque_bound <= tau).all()
+    found = sampled_torque(
+        env, cert.ddq_max, q_min=lim.q_min, q_max=lim.q_max, dq_max=v, w_max=w, samples=3000
+    )
+    assert (found <= cert.torque_bound + 1e-9).all()
+
+
+def test_unlimited_hinge_covers_every_angle():
+    xml = f"""<mujoco><option gravity="0 0 -{G}"/><worldbody><body>
+      <joint name="j" axis="0 1 0" limited="false"/>
+      <inertial pos="0.4 0 0" mass="1" diaginertia="0.01 0.01 0.01"/></body></worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    cert = certify_ddq_max(m, tau_max=10.0, dq_max=1.0, ddq_ref=1.0, rtol=0.0)
+    exact = (10.0 - G * 0.4) / (0.16 + 0.01)
+    assert cert.ddq_max[0] <= exact and cert.ddq_max[0] == pytest.approx(exact, rel=1e-6)
+
+
+# ------------------------------------------------------------------ errors
+def test_errors_name_the_argument_and_joint():
+    m = pendulum()
+    with pytest.raises(ValueError, match="tau_max > 0 and finite for joint 'j', got -1"):
+        certify_ddq_max(m, tau_max=-1.0, dq_max=1.0)
+    with pytest.raises(ValueError, match="finite torque limit for joint 'j'"):
+        certify_ddq_max(m, dq_max=1.0)  # the model limits no force
+    with pytest.raises(ValueError, match=r"dq_max to be a scalar or of shape \(1,\)"):
+        certify_ddq_max(m, tau_max=10.0, dq_max=[1.0, 2.0])
+    with pytest.raises(ValueError, match="No joint named 'x'"):
+        certify_ddq_max(m, tau_max=10.0, dq_max=1.0, joints=["x"])
+    with pytest.raises(ValueError, match="method to be one of"):
+        certify_ddq_max(m, tau_max=10.0, dq_max=1.0, method="exact")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="w_max >= 0 and finite for joint 'j'"):
+        certify_ddq_max(m, tau_max=10.0, dq_max=1.0, w_max=-0.1)
+    with pytest.raises(TypeError, match=r"a mujoco\.MjModel or a MuJoCo env, got object"):
+        certify_ddq_max(object(), tau_max=1.0, dq_max=1.0)
+    ball = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint type="ball"/><geom size=".1"/></body></worldbody></mujoco>'
+    )
+    with pytest.raises(ValueError, match="hinge and slide joints"):
+        certify_ddq_max(ball, tau_max=1.0, dq_max=1.0)
+    two = mujoco.MjModel.from_xml_string(chain_xml(np.random.default_rng(0), 2, False))
+    with pytest.raises(ValueError, match="every degree of freedom"):
+        certify_ddq_max(two, tau_max=1.0, dq_max=1.0, joints=["j0"])
+
+
+def test_model_force_limits_are_the_default_tau_max():
+    xml = f"""<mujoco><compiler angle="radian"/><option gravity="0 0 -{G}"/><worldbody><body>
+      <joint name="j" axis="0 1 0" range="-1 1" actuatorfrcrange="-7 7"/>
+      <inertial pos="0.2 0 0" mass="1" diaginertia="0.01 0.01 0.01"/></body></worldbody>
+      <actuator><motor joint="j" gear="2" forcerange="-3 3"/></actuator></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    cert = certify_ddq_max(m, dq_max=1.0)
+    np.testing.assert_array_equal(cert.tau_max, [6.0])  # min(7, 3 x gear 2)
+
+
+# ------------------------------------------------------- env and shield
+def test_reach_env_clips_torques_and_reports_saturation():
+    import safe_joint_env.envs  # noqa: F401
+
+    counts = []
+    for compiled in (True, False):
+        env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=[3.0, 1.5, 0.4])
+        u = env.unwrapped
+        u._physics.compiled = compiled and u._physics.compiled
+        env.reset(seed=3)
+        sat, peak = 0, np.zeros(3)
+        for t in range(60):
+            _, _, term, trunc, info = env.step(np.full(3, 1.0 if t % 16 < 8 else -1.0))
+            assert info["torque_saturated"].shape == (3,)
+            assert info["torque_saturated"].dtype == bool
+            sat += int(info["torque_saturated"].sum())
+            peak = np.maximum(peak, info["torque_demand_abs_max"])
+            assert (np.abs(u.data.qfrc_applied) <= [3.0, 1.5, 0.4]).all()
+            if term or trunc:
+                env.reset()
+        counts.append((sat, peak))
+    assert counts[0][0] == counts[1][0] > 0
+    np.testing.assert_allclose(counts[0][1], counts[1][1])
+    with pytest.raises(ValueError, match="tau_max only applies to dynamics='torque'"):
+        gym.make("SafeJoint/PlanarReach-v0", tau_max=1.0)
+    with pytest.raises(ValueError, match=r"tau_max > 0 for joint 'joint2', got 0\.0"):
+        gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=[1.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize("agent", ["random", "bang_bang"])
+def test_shield_with_tau_max_never_saturates(agent):
+    """The certified box, bang-bang at its ends, needs no more than tau_max (MuJoCo's own
+    inverse dynamics each substep), where the env's own ddq_max saturates."""
+    import safe_joint_env.envs  # noqa: F401
+
+    tau = np.array([6.0, 2.5, 0.6])  # below what the env's own limits need (8.5, 3.5, 0.8)
+    env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=tau)
+    lim = env.unwrapped.joint_limits
+    sh = JointLimitShield(env, w_max=0.5, tau_max=tau)
+    cert = sh.torque_certificate
+    assert cert is not None and cert.certified
+    np.testing.assert_array_equal(sh.joint_limits.ddq_max, np.minimum(lim.ddq_max, cert.ddq_max))
+    assert (sh.joint_limits.ddq_max < lim.ddq_max).any()
+    rng = np.random.default_rng(0)
+    sh.reset(seed=1)
+    sat = viol = 0
+    sign = np.ones(3)
+    for _ in range(400):
+        if agent == "random":
+            a = rng.uniform(-1, 1, 3)
+        else:
+            sign = np.where(rng.random(3) < 0.1, -sign, sign)
+            a = sign
+        _, _, term, trunc, info = sh.step(a)
+        sat += int(info["torque_saturated"].sum())
+        viol += int(
+            (info["joint_q_min"] < lim.q_min).any()
+            or (info["joint_q_max"] > lim.q_max).any()
+            or (info["joint_dq_abs_max"] > lim.dq_max).any()
+        )
+        if term or trunc:
+            sh.reset()
+    assert sat == 0 and viol == 0
+    # The same agent on the env's own (datasheet) limits saturates.
+    env2 = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=tau)
+    sh2 = JointLimitShield(env2, w_max=0.5)
+    sh2.reset(seed=1)
+    sat2 = 0
+    for _ in range(200):
+        _, _, term, trunc, info = sh2.step(np.ones(3) if rng.random() < 0.5 else -np.ones(3))
+        sat2 += int(info["torque_saturated"].sum())
+        if term or trunc:
+            sh2.reset()
+    assert sat2 > 0
+
+
+def test_certified_limits_keeps_limits_the_torques_allow():
+    m = pendulum(0.1, 0.1)
+    lim = JointLimits(-1.0, 1.0, 1.0, 2.0, names=["j"])
+    out, cert = certified_limits(m, lim, 50.0)
+    assert cert.scale > 1.0
+    np.testing.assert_array_equal(out.ddq_max, lim.ddq_max)
+    with pytest.raises(TypeError, match="limits to be a JointLimits"):
+        certified_limits(m, (1, 2), 50.0)  # type: ignore[arg-type]
+
+
+def test_acceleration_control_with_tau_max_never_saturates():
+    """The user arm's motors give 20, 10 and 2 N m (gear x ctrlrange): certified
+    accelerations never saturate them; the uncertified ddq_max does."""
+    from safe_joint_env.envs import AccelerationControl
+
+    from tests.envs._user_arm import UserArmEnv
+
+    tau = np.array([20.0, 10.0, 2.0])
+    runs = {}
+    for certify in (True, False):
+        extra = {"tau_max": tau, "w_max": 0.05} if certify else {}
+        ac = AccelerationControl(UserArmEnv(), dq_max=4.0, ddq_max=40.0, **extra)
+        if certify:
+            cert = ac.torque_certificate
+            assert cert is not None and cert.certified and 0.0 < cert.scale < 1.0
+            np.testing.assert_allclose(ac.joint_limits.ddq_max, cert.ddq_max)
+            np.testing.assert_array_equal(cert.w_max, [0.05] * 3)
+        else:
+            assert ac.torque_certificate is None
+        sh = JointLimitShield(ac, w_max=0.05)
+        sh.reset(seed=0)
+        rng = np.random.default_rng(0)
+        sat = 0
+        sign = np.ones(3)
+        for _ in range(300):
+            sign = np.where(rng.random(3) < 0.1, -sign, sign)
+            _, _, term, trunc, info = sh.step(sign)
+            sat += int(info["torque_saturated"].sum())
+            if term or trunc:
+                sh.reset()
+        runs[certify] = sat
+    assert runs[True] == 0 and runs[False] > 0
