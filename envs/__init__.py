@@ -28,6 +28,13 @@ from safe_joint_env.envs.acceleration_control import (
 from safe_joint_env.envs.models import load_spec, panda_urdf, urdf_joint_limits
 from safe_joint_env.envs.reach import ModelError, ReachEnv, torque_mode_w_max
 from safe_joint_env.envs.robots import PandaReachEnv, PlanarReachEnv, SingleJointEnv, panda_limits
+from safe_joint_env.envs.torque import (
+    TorqueCertificate,
+    TorqueLimitError,
+    certified_limits,
+    certify_ddq_max,
+    sampled_torque,
+)
 
 from safe_joint_env._registration import ENV_IDS, register_envs
 
@@ -40,12 +47,17 @@ __all__ = [
     "PlanarReachEnv",
     "ReachEnv",
     "SingleJointEnv",
+    "TorqueCertificate",
+    "TorqueLimitError",
     "calibrate",
     "calibrate_w_max",
+    "certified_limits",
+    "certify_ddq_max",
     "load_spec",
     "panda_limits",
     "panda_urdf",
     "register_envs",
+    "sampled_torque",
     "torque_mode_w_max",
     "urdf_joint_limits",
 ]

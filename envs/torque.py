@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_joint_env.errors import SafeJointError
+from safe_joint_env.errors import TorqueLimitError
 from safe_joint_env.limits import JointLimits
 
 __all__ = [
@@ -52,10 +52,6 @@ METHODS: tuple[str, ...] = ("interval", "sample")
 #: a dot product of up to 4 terms (gamma_4 = 4.4e-16) with a wide margin.
 _REL = 4e-15
 _TINY = 1e-300
-
-
-class TorqueLimitError(SafeJointError):
-    """No positive acceleration limit keeps the required torque within ``tau_max``."""
 
 
 class TorqueCertificate(NamedTuple):
@@ -490,7 +486,7 @@ def _rnea_terms(
 
 
 def _rnea_bounds(
-    ch: _Chain, q_lo: NDArray, q_hi: NDArray, dq_max: NDArray
+    ch: _Chain, q_lo: NDArray, q_hi: NDArray, dq_max: NDArray, geometric: bool = True
 ) -> tuple[NDArray, NDArray]:
     """Bounds of ``|M_ij|`` (B, n, n) and ``|h_i|`` (B, n) over position boxes (B, n).
 
@@ -511,6 +507,8 @@ def _rnea_bounds(
     spring = np.maximum(np.abs(q_lo - ch.springref), np.abs(q_hi - ch.springref))
     h = h + ch.damping * dq_max + ch.stiffness * spring + ch.frictionloss
     up = 1.0 + 64 * _REL
+    if not geometric:
+        return m_abs * up, h * up
     m_geo, h_geo = _geometric_bounds(ch, dq_max)
     return np.minimum(m_abs * up, m_geo), np.minimum(h * up, h_geo)
 
@@ -652,15 +650,15 @@ def _branch_and_bound(
     """
     n = q_lo.size
     lo, hi = q_lo[None, :].copy(), q_hi[None, :].copy()
-    m0, h0 = _rnea_bounds(ch, lo, hi, dq_max)
-    s, _ = _scale_of(m0, h0, tau, ref, w)
+    s, _ = _scale_of(*_rnea_bounds(ch, lo, hi, dq_max), tau, ref, w)
+    m0, h0 = _rnea_bounds(ch, lo, hi, dq_max, geometric=False)
     # Which joints matter: fix each angle at the box centre in turn.
     mid = 0.5 * (q_lo + q_hi)
     fix_lo = np.repeat(lo, n, axis=0)
     fix_hi = np.repeat(hi, n, axis=0)
     fix_lo[np.arange(n), np.arange(n)] = mid
     fix_hi[np.arange(n), np.arange(n)] = mid
-    m1, h1 = _rnea_bounds(ch, fix_lo, fix_hi, dq_max)
+    m1, h1 = _rnea_bounds(ch, fix_lo, fix_hi, dq_max, geometric=False)
     change = np.abs(m1 - m0).max(axis=(1, 2)) + np.abs(h1 - h0).max(axis=1)
     relevant = change > 1e-9 * (np.abs(m0).max() + np.abs(h0).max())
     weight = np.where(relevant & (q_hi > q_lo), 1.0, 0.0)

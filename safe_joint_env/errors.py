@@ -19,6 +19,7 @@ __all__ = [
     "PaperRecoveryWarning",
     "SafeJointError",
     "StateError",
+    "TorqueLimitError",
 ]
 
 
@@ -36,6 +37,13 @@ class StateError(SafeJointError):
 
 class DisturbanceError(SafeJointError):
     """Disturbance bound that is negative, malformed or past the admissible maximum."""
+
+
+class TorqueLimitError(SafeJointError):
+    """No positive acceleration limit keeps the required torque within ``tau_max``.
+
+    Raised by `safe_joint_env.envs.certify_ddq_max` (e.g. gravity alone needs more).
+    """
 
 
 class Float32LimitWarning(UserWarning):

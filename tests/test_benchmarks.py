@@ -29,3 +29,16 @@ def test_benchmark_report_quick(tmp_path):
         assert heading in text
     assert "ratio robust / none" in text and "machine:" in text
     assert "| JointLimitShield |" in text and "| JointLimitMonitor |" in text
+
+
+@pytest.mark.slow
+def test_torque_limits_benchmark_runs(tmp_path):
+    out = tmp_path / "torque.md"
+    subprocess.run(
+        [sys.executable, "-m", "benchmarks.torque_limits", "--robot", "PlanarReach",
+         "--steps", "300", "--baseline-steps", "300", "--out", str(out)],
+        check=True, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    text = out.read_text()
+    assert "| PlanarReach | certified (tau_max=) | 300 |" in text
+    assert "Certified scale" in text and "sampled minimum" in text

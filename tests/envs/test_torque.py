@@ -111,6 +111,36 @@ def test_bounds_hold_at_every_sampled_state_of_random_chains(seed, n, slide, wid
     check_box(m, rng, width)
 
 
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 5))
+def test_geometric_bounds_hold_over_the_whole_range(seed, n):
+    """The configuration-free bounds: every sampled state of a random hinge chain."""
+    rng = np.random.default_rng(seed)
+    m = mujoco.MjModel.from_xml_string(chain_xml(rng, n, slide=False))
+    ch = T._Chain(m, None)
+    v = rng.uniform(0.1, 3.0, n)
+    m_g, h_g = T._geometric_bounds(ch, v)
+    q = rng.uniform(-np.pi, np.pi, (60, n))
+    dq = rng.choice([-1.0, 1.0], (60, n)) * v
+    m_s, h_s = T._point_terms(m, ch, q, dq)
+    assert (m_s <= m_g * (1 + 1e-9) + 1e-12).all()
+    assert (h_s <= h_g * (1 + 1e-9) + 1e-12).all()
+
+
+def test_geometric_bounds_of_the_panda():
+    m = panda_model()
+    ch = T._Chain(m, None)
+    rng = np.random.default_rng(0)
+    v = np.full(7, 1.0)
+    m_g, h_g = T._geometric_bounds(ch, v)
+    # At rest the vertical base joint carries no gravity torque; joint 2 carries ~57 N m.
+    _, h_rest = T._geometric_bounds(ch, np.zeros(7))
+    assert h_rest[0] <= 1e-9 and 56.0 < h_rest[1] < 80.0
+    q = rng.uniform(-2.9, 2.9, (300, 7))
+    m_s, h_s = T._point_terms(m, ch, q, rng.choice([-1.0, 1.0], (300, 7)) * v)
+    assert (m_s <= m_g).all() and (h_s <= h_g).all()
+
+
 @pytest.mark.parametrize("width", [0.0, 0.02, 0.2, 1.0])
 def test_bounds_hold_on_the_panda(width):
     m = panda_model()
