@@ -191,6 +191,25 @@ def test_pendulum_gravity_above_the_torque_limit_is_refused():
     assert cert.ddq_max[0] > 0.0
 
 
+def test_panda_at_datasheet_speeds_has_no_constant_limit():
+    """A state where joint 2 needs more than its 87 N m at zero acceleration."""
+    m = panda_model()
+    ch = T._Chain(m, None)
+    q = np.array([2.393, -0.8899, 1.9276, -0.8029, -1.1327, 2.7878, -0.9466])
+    dq = np.array([-2.175, -2.175, -2.175, -2.175, -2.61, -2.61, 2.61])
+    _, h = T._point_terms(m, ch, q[None], dq[None])
+    assert h[0, 1] > 90.0
+    tau = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]
+    from safe_joint_env.envs import panda_limits
+
+    lim = panda_limits()
+    with pytest.raises(TorqueLimitError, match="'panda_joint2' needs"):
+        certify_ddq_max(
+            m, tau_max=tau, dq_max=lim.dq_max, q_min=lim.q_min, q_max=lim.q_max,
+            method="sample", samples=20000, seed=0,
+        )  # fmt: skip
+
+
 def test_torque_limit_error_is_a_value_error():
     assert issubclass(TorqueLimitError, ValueError)
 
@@ -381,3 +400,17 @@ def test_acceleration_control_with_tau_max_never_saturates():
                 sh.reset()
         runs[certify] = sat
     assert runs[True] == 0 and runs[False] > 0
+
+
+def test_own_robot_doc_torque_block_runs():
+    """docs/own-robot.md's torque-limit example runs as written."""
+    import pathlib
+    import re
+
+    doc = pathlib.Path(__file__).resolve().parents[2] / "docs" / "own-robot.md"
+    blocks = re.findall(r"```python\n(.*?)```", doc.read_text(), flags=re.S)
+    (block,) = [b for b in blocks if "certify_ddq_max" in b]
+    ns: dict = {}
+    exec(compile(block, "docs/own-robot.md torque block", "exec"), ns)
+    assert ns["cert"].certified and 0.3 < ns["cert"].scale < 0.6
+    assert (ns["c"].margin >= 0.0).all()
