@@ -35,6 +35,8 @@ from safe_joint_env import (
 
 #: Franka Emika Panda datasheet joint torque limits, N m.
 PANDA_TAU = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+#: JointLimitMonitor's tolerance: an excess above it counts as leaving the limit.
+LIMIT_TOL = 1e-9
 KINDS = [("uniform", 1.0), ("constant", 1.0), ("constant", -1.0), ("adversarial", 1.0)]
 AGENTS = ["random", "bang_bang", "adversarial"]
 
@@ -78,6 +80,16 @@ def certificate(spec: dict[str, Any]) -> tuple[Any, Any, float, Any]:
         samples=20000,
     )
     return lim, cert, wall, est
+
+
+def limit_excess(info: dict[str, Any]) -> float:
+    """The step's largest position, velocity or acceleration excess (the monitor's keys).
+
+    `JointLimitMonitor`'s torque kind is the saturation, counted apart.
+    """
+    return max(
+        float(np.max(info[f"violation_{k}"])) for k in ("position", "velocity", "acceleration")
+    )
 
 
 def agent_action(agent: str, rng: np.random.Generator, n: int, dq: np.ndarray, sign: np.ndarray):
@@ -133,6 +145,7 @@ def rollouts(
                 _, _, term, trunc, info = env.step(a)
                 sat = info["torque_saturated"]
                 totals["saturated"] += int(sat.any())
+                totals["violating"] += int(limit_excess(info) > LIMIT_TOL)
                 peak = max(peak, float((info["torque_demand_abs_max"] / tau).max()))
                 totals["steps"] += 1
                 if totals["steps"] >= steps:
@@ -141,7 +154,6 @@ def rollouts(
             if totals["steps"] >= steps:
                 break
             env.reset()
-        totals["violating"] += env.totals["violation_steps"]
         episode += 1
     return totals, peak, time.perf_counter() - t0
 
