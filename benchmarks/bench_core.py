@@ -41,6 +41,21 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+def git_state() -> str:
+    """The checkout's short commit and whether the library or benchmarks are modified."""
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "safe_joint_env", "envs", "benchmarks"],
+            capture_output=True, text=True, check=True,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return f"{rev}{' (dirty: ' + str(len(dirty.splitlines())) + ' files)' if dirty else ' (clean)'}"
+
+
 def emit(lines: list[str], out: str | None) -> None:
     """Print a Markdown report and, with ``out``, write it there."""
     text = "\n".join(lines) + "\n"

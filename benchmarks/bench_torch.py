@@ -19,34 +19,19 @@ Usage: ``python -m benchmarks.bench_torch [--out results/benchmarks/bench_torch.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import time
 from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from benchmarks.bench_core import PANDA, emit, machine
+from benchmarks.bench_core import PANDA, emit, git_state, machine
 from safe_joint_env import AccelerationBounds as NpBounds
 from safe_joint_env import JointLimits, max_disturbance
 from safe_joint_env.torch import AccelerationBounds
 
 DT = 0.05
 SIZES = (4096, 65536)
-
-
-def git_state() -> str:
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "safe_joint_env", "benchmarks"],
-            capture_output=True, text=True, check=True,
-        ).stdout.strip()  # fmt: skip
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return f"{rev}{' (dirty: ' + str(len(dirty.splitlines())) + ' files)' if dirty else ' (clean)'}"
 
 
 def numba_threads() -> str:

@@ -15,15 +15,13 @@ MjData at every substep, `JointLimitMonitor`). Usage:
 from __future__ import annotations
 
 import argparse
-import platform
-import subprocess
 import time
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.bench_core import emit
+from benchmarks.bench_core import emit, git_state, machine
 from safe_joint_env import (
     AccelerationDisturbance,
     JointLimitMonitor,
@@ -158,15 +156,6 @@ def rollouts(
     return totals, peak, time.perf_counter() - t0
 
 
-def commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=1_000_000, help="certified-shield steps per robot")
@@ -182,8 +171,7 @@ def main() -> None:
     lines = [
         "# Torque limits inside the guarantee",
         "",
-        f"- machine: {platform.processor() or platform.machine()}, Python "
-        f"{platform.python_version()}; commit {commit()}",
+        f"- machine: {machine()}; commit {git_state()}",
         "- torque mode: inverse dynamics per 2 ms substep, forces clipped to tau_max; "
         "dt = 0.05 s; injected disturbance w = max_disturbance of the certified limits / 4 "
         "(uniform / constant +- / adversarial, one kind per 10 episodes); the shields' "

@@ -14,15 +14,13 @@ Usage: ``python -m benchmarks.torque_ppo [--steps 400000] [--seeds 0] [--out ...
 from __future__ import annotations
 
 import argparse
-import platform
-import subprocess
 import time
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.bench_core import emit
+from benchmarks.bench_core import emit, git_state, machine
 from benchmarks.torque_limits import LIMIT_TOL, limit_excess
 from safe_joint_env import JointLimitMonitor, JointLimitShield, envs
 
@@ -121,15 +119,6 @@ def run(name: str, limits: Any, w: np.ndarray, steps: int, seed: int, episodes: 
     }
 
 
-def commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=400_000)
@@ -148,8 +137,7 @@ def main() -> None:
     lines = [
         "# PPO on PlanarReach in torque mode, with and without the torque certificate",
         "",
-        f"- machine: {platform.processor() or platform.machine()}, Python "
-        f"{platform.python_version()}; commit {commit()}",
+        f"- machine: {machine()}; commit {git_state()}",
         f"- tau_max {TAU.tolist()} N m (the env's ddq_max needs 8.5, 3.5, 0.8 sampled); "
         f"certified ddq_max {np.round(cert.ddq_max, 3).tolist()} (scale {cert.scale:.3f} "
         f"of the env's, {wall:.0f} s); {args.steps:,} PPO steps per run, "

@@ -717,6 +717,26 @@ def _point_terms(m: mujoco.MjModel, ch: _Chain, q: NDArray, dq: NDArray) -> tupl
     return m_abs, h
 
 
+def _sample_states(
+    lo: NDArray, hi: NDArray, v: NDArray, samples: int, seed: int, *, inner: bool
+) -> tuple[NDArray, NDArray]:
+    """States ``(samples, n)`` of the box, seeded.
+
+    Uniform positions, a quarter of them on the box's faces; velocities at ``+-v``
+    (with ``inner``, a quarter of them uniform in between).
+    """
+    n = lo.size
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(lo, hi, (samples, n))
+    face = rng.random((samples, n)) < 0.25
+    q = np.where(face, np.where(rng.random((samples, n)) < 0.5, lo, hi), q)
+    dq = rng.choice([-1.0, 1.0], (samples, n)) * v
+    if inner:
+        mid = rng.random((samples, n)) < 0.25
+        dq = np.where(mid, rng.uniform(-v, v, (samples, n)), dq)
+    return q, dq
+
+
 def sampled_torque(
     model_or_env: Any,
     ddq_max: ArrayLike,
@@ -743,13 +763,7 @@ def sampled_torque(
     lo, hi = _vec(q_min, n, "q_min"), _vec(q_max, n, "q_max")
     v = _vec(dq_max, n, "dq_max")
     a = _vec(ddq_max, n, "ddq_max") + _vec(w_max, n, "w_max")
-    rng = np.random.default_rng(seed)
-    q = rng.uniform(lo, hi, (samples, n))
-    face = rng.random((samples, n)) < 0.25
-    q = np.where(face, np.where(rng.random((samples, n)) < 0.5, lo, hi), q)
-    dq = rng.choice([-1.0, 1.0], (samples, n)) * v
-    inner = rng.random((samples, n)) < 0.25
-    dq = np.where(inner, rng.uniform(-v, v, (samples, n)), dq)
+    q, dq = _sample_states(lo, hi, v, samples, seed, inner=True)
     m_abs, h = _point_terms(m, ch, q, dq)
     return (np.einsum("sij,j->si", m_abs, a) + h).max(axis=0)
 
@@ -941,11 +955,7 @@ def certify_ddq_max(
     if not (isinstance(max_boxes, int) and max_boxes >= 1):
         raise ValueError(f"Expected max_boxes to be a positive int, got {max_boxes!r}")
     # Sampled states: the target of the search and the scale of method="sample".
-    rng = np.random.default_rng(seed)
-    qs = rng.uniform(lo, hi, (samples, n))
-    face = rng.random((samples, n)) < 0.25
-    qs = np.where(face, np.where(rng.random((samples, n)) < 0.5, lo, hi), qs)
-    dqs = rng.choice([-1.0, 1.0], (samples, n)) * v
+    qs, dqs = _sample_states(lo, hi, v, samples, seed, inner=False)
     ms, hs = _point_terms(m, ch, qs, dqs)
     if ddq_ref is None:
         m_top = ms[:, np.arange(n), np.arange(n)].max(axis=0)

@@ -215,7 +215,14 @@ def test_torque_limit_error_is_a_value_error():
 
 
 # --------------------------------------------------------- sampled cross-check
-@pytest.mark.parametrize("dq_scale, w", [(1.0, 0.0), (0.5, 1.0), (0.2, 3.0)])
+@pytest.mark.parametrize(
+    "dq_scale, w",
+    [
+        pytest.param(1.0, 0.0, marks=pytest.mark.slow),
+        pytest.param(0.5, 1.0, marks=pytest.mark.slow),
+        (0.2, 3.0),
+    ],
+)
 def test_planar_certificate_is_never_beaten_by_sampling(dq_scale, w):
     import safe_joint_env.envs  # noqa: F401
 
@@ -311,7 +318,7 @@ def test_reach_env_clips_torques_and_reports_saturation():
         gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=[1.0, 0.0, 1.0])
 
 
-@pytest.mark.parametrize("agent", ["random", "bang_bang"])
+@pytest.mark.parametrize("agent", [pytest.param("random", marks=pytest.mark.slow), "bang_bang"])
 def test_shield_with_tau_max_never_saturates(agent):
     """The certified box, bang-bang at its ends, needs no more than tau_max (MuJoCo's own
     inverse dynamics each substep), where the env's own ddq_max saturates."""
