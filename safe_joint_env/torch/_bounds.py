@@ -325,7 +325,10 @@ class AccelerationBounds:
         if dtype == torch.float32 and not self._certify:
             self._check_f32_range(p64)  # the plain float32 graph (the sound one is float64)
         self._p = torch.as_tensor(p64, dtype=dtype, device=self._device)
-        self._rows = [self._p[k] for k in range(p64.shape[0])]
+        # Per-joint parameters as columns (n, 1): the evaluation runs on states laid out
+        # joint-major, (n, batch), so that the fused kernel's inner loop runs over the
+        # batch with full vectors (over the n = 7 joints of a row it masks 1 lane in 8).
+        self._rows = [self._p[k][:, None] for k in range(p64.shape[0])]
         self._ns = _torch_formulas()
         f = _formulas
         ddq = p64[f.P_DDQMAX]
@@ -345,7 +348,7 @@ class AccelerationBounds:
             )
         if self._certify:
             dev, f64 = self._device, torch.float64
-            self._rows64 = [torch.as_tensor(r, dtype=f64, device=dev) for r in p64]
+            self._rows64 = [torch.as_tensor(r, dtype=f64, device=dev)[:, None] for r in p64]
             # The inward margin of the float64 box: ctol (crossings of the raw sides
             # and the kernel's slack, Guarantee 4 of docs/guarantees.md) plus the
             # rounding of the step terms of states far from the origin.
@@ -353,8 +356,10 @@ class AccelerationBounds:
             self._k_q = 2.0 * f.KERNEL_SLACK / (self._dt * self._dt)
             self._k_dq = 2.0 * f.KERNEL_SLACK / self._dt
             self._a64 = self._rows64[f.P_DDQMAX]
-            self._a_out = torch.as_tensor(a_out, dtype=f64, device=dev)
-            self._q_scale = torch.as_tensor(_limit_scale(ref.limits), dtype=f64, device=dev)
+            self._a_out = torch.as_tensor(a_out, dtype=f64, device=dev)[:, None]
+            self._q_scale = torch.as_tensor(_limit_scale(ref.limits), dtype=f64, device=dev)[
+                :, None
+            ]
 
     # ---------------------------------------------------------------- properties
     @property
@@ -498,6 +503,15 @@ class AccelerationBounds:
 
     # --------------------------------------------------------------- evaluation
     def _evaluate(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:
+        """The box of states (..., n): evaluated joint-major, (n, batch), then laid back."""
+        shape, n = q.shape, self._n
+        d = self._evaluate_cols(
+            q.reshape(-1, n).t().contiguous(), dq.reshape(-1, n).t().contiguous()
+        )
+        return BoxDetail(*(x.t().reshape(shape) for x in d))
+
+    def _evaluate_cols(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:
+        """`_evaluate` on joint-major states (n, batch) against the (n, 1) parameter columns."""
         if not self._certify:
             qv, dqv = q.to(self._dtype), dq.to(self._dtype)
             lo, hi, viable = _joint_box(
