@@ -201,12 +201,6 @@ def main() -> None:
         }
         spec = {**spec, "base_limits": base_lim}
         lines += [
-            f"Uncertified shield: the env's own limits, dq_max "
-            f"{np.round(base_lim.dq_max, 4).tolist()}, ddq_max "
-            f"{np.round(base_lim.ddq_max, 4).tolist()}.",
-            "",
-        ]
-        lines += [
             f"## {name}: certificate ({spec['note']})",
             "",
             f"Certified scale {cert.scale:.4f} of the env's ddq_max in {wall:.1f} s "
@@ -223,6 +217,12 @@ def main() -> None:
                 f"{cert.ddq_max[j]:.4g} | {est.ddq_max[j]:.4g} | {cert.torque_bound[j]:.4g} |"
             )
         lines.append("")
+        lines += [
+            f"Uncertified shield: the env's own limits, dq_max "
+            f"{np.round(base_lim.dq_max, 4).tolist()}, ddq_max "
+            f"{np.round(base_lim.ddq_max, 4).tolist()}.",
+            "",
+        ]
         for certified, n_steps in ((True, args.steps), (False, args.baseline_steps)):
             tot, peak, t = rollouts(spec, certified, w, budgets[certified], n_steps, args.seed)
             results.append((name, certified, tot, peak, t))
