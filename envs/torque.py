@@ -12,9 +12,12 @@ joint box and no acceleration of the (disturbed) box ever needs more than
     |ddq_j| <= ddq_max_j + w_max_j:   |M(q) ddq + h(q, dq)|_i <= tau_max_i.
 
 Sound, not sampled: the recursive Newton-Euler algorithm (RNEA) runs in interval
-arithmetic (midpoint-radius, every rounding covered) over sub-boxes of the position
-box, which a branch and bound refines where the bound is worst. On each sub-box it
-bounds every mass-matrix entry ``|M_ij|`` and the bias force ``|h_i|``; the limits are
+arithmetic and in affine arithmetic (midpoint-radius and joint-angle symbols, every
+float64 rounding covered) over sub-boxes of the position box, which a branch and bound
+refines where the bound is worst; configuration-free geometric bounds (link offsets,
+principal inertias, speed products) cap every entry, which is what makes seven joints
+tractable. On each sub-box every mass-matrix entry ``|M_ij|`` and the zero-acceleration
+torque ``|h_i|`` take the smallest of these bounds; the limits are
 ``ddq_max = s * ddq_ref`` with the largest ``s`` that every sub-box certifies:
 
     s = min over sub-boxes and joints i of
