@@ -45,7 +45,6 @@ __all__ = [
     "certified_limits",
     "certify_ddq_max",
     "sampled_torque",
-    "torque_bound",
 ]
 
 Method = Literal["interval", "sample"]
@@ -127,8 +126,6 @@ class _Chain:
             )
         if np.any(m.body_gravcomp != 0.0):
             raise ValueError("certify_ddq_max does not cover body gravity compensation (gravcomp)")
-        if m.neq or (not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT) and m.ngeom):
-            pass  # constraint forces are outside the certificate (documented)
         self.names = joints
         jid = [names.index(j) for j in joints]
         self.dof = np.array([int(m.jnt_dofadr[j]) for j in jid])  # action order -> dof
@@ -190,8 +187,6 @@ class _Chain:
         # the effective inertia of the discrete step (AccelerationControl's invdiscrete).
         rk4 = int(m.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
         self.implicit = 0.0 if rk4 else float(m.opt.timestep)
-        # body of each dof (action order)
-        self.body_of = np.array([int(np.flatnonzero(self.dof_of == k)[0]) for k in d])
 
 
 # ------------------------------------------------------------ affine arithmetic
@@ -642,18 +637,24 @@ def _branch_and_bound(
     max_boxes: int,
     rtol: float,
     target: float,
-) -> tuple[float, NDArray, NDArray]:
-    """Certified minimum of the box scale over the position box, and the cover (lo, hi).
+) -> tuple[float, NDArray, NDArray, int]:
+    """Certified minimum of the box scale over the position box, and what certifies it.
 
     Repeatedly bisects the worst sub-boxes (lowest certified scale) along their widest
     joint among those the dynamics depend on (a joint whose angle, fixed, leaves the
     whole box's bound unchanged is never split: e.g. a vertical base joint), until the
     worst bound is within ``rtol`` of ``target`` (a sampled scale, an upper bound of
     the true minimum) or the cover holds ``max_boxes`` sub-boxes.
+
+    Returns:
+        ``(scale, |M| bounds (B, n, n), |h| bounds (B, n), B)`` for the B sub-boxes of
+        the final cover, each with the bounds that certified it (its own, or its
+        parent's where those gave the larger scale).
     """
     n = q_lo.size
     lo, hi = q_lo[None, :].copy(), q_hi[None, :].copy()
-    s, _ = _scale_of(*_rnea_bounds(ch, lo, hi, dq_max), tau, ref, w)
+    mb, hb = _rnea_bounds(ch, lo, hi, dq_max)
+    s, _ = _scale_of(mb, hb, tau, ref, w)
     m0, h0 = _rnea_bounds(ch, lo, hi, dq_max, geometric=False)
     # Which joints matter: fix each angle at the box centre in turn.
     mid = 0.5 * (q_lo + q_hi)
@@ -669,7 +670,7 @@ def _branch_and_bound(
         worst = float(s.min())
         if worst >= target * (1.0 - rtol) or lo.shape[0] >= max_boxes or not weight.any():
             # One part in 1e12 off: the caller's products then stay below tau_max.
-            return worst * (1.0 - 1e-12), lo, hi
+            return worst * (1.0 - 1e-12), mb, hb, lo.shape[0]
         k = max(1, min(256, lo.shape[0] // 2 + 1, max_boxes - lo.shape[0]))
         idx = np.argsort(s)[:k]
         pl, ph = lo[idx], hi[idx]
@@ -680,13 +681,21 @@ def _branch_and_bound(
         a_hi[rows, d] = cut
         b_lo[rows, d] = cut
         new_lo, new_hi = np.concatenate([pl, b_lo]), np.concatenate([a_hi, ph])
-        s_new, _ = _scale_of(*_rnea_bounds(ch, new_lo, new_hi, dq_max), tau, ref, w)
+        m_new, h_new = _rnea_bounds(ch, new_lo, new_hi, dq_max)
+        s_new, _ = _scale_of(m_new, h_new, tau, ref, w)
+        # A child is inside its parent: the parent's bounds hold for it too; keep
+        # whichever certifies the larger scale.
+        two = np.concatenate([idx, idx])
+        inherit = s[two] > s_new
+        m_new = np.where(inherit[:, None, None], mb[two], m_new)
+        h_new = np.where(inherit[:, None], hb[two], h_new)
         keep = np.ones(lo.shape[0], dtype=bool)
         keep[idx] = False
         lo = np.concatenate([lo[keep], new_lo])
         hi = np.concatenate([hi[keep], new_hi])
-        # A child is inside its parent: its bound may be kept at least the parent's.
-        s = np.concatenate([s[keep], np.maximum(s_new, np.concatenate([s[idx], s[idx]]))])
+        mb = np.concatenate([mb[keep], m_new])
+        hb = np.concatenate([hb[keep], h_new])
+        s = np.concatenate([s[keep], np.maximum(s_new, s[two])])
 
 
 # --------------------------------------------------------------- sampling
@@ -813,36 +822,6 @@ def _vec(
         label = repr(names[j]) if names else str(j)
         raise ValueError(f"Expected {name} > 0 and finite for joint {label}, got {a[j]}")
     return a
-
-
-def torque_bound(
-    model_or_env: Any,
-    ddq_max: ArrayLike,
-    *,
-    dq_max: ArrayLike,
-    q_min: ArrayLike | None = None,
-    q_max: ArrayLike | None = None,
-    w_max: ArrayLike = 0.0,
-    joints: Sequence[str] | None = None,
-    boxes: int = 1,
-) -> NDArray[np.float64]:
-    """Certified bound of ``|tau_i|`` (n,) over the box at accelerations ``ddq_max + w_max``.
-
-    The position box is split into ``boxes`` equal slices along every limited joint
-    (``boxes ** n`` sub-boxes; 1 for one box), each bounded by the interval RNEA.
-    """
-    m = _model_of(model_or_env)
-    ch = _Chain(m, _joint_names(model_or_env, joints))
-    n = len(ch.names)
-    lo, hi = _box(m, ch, q_min, q_max)
-    v = _vec(dq_max, n, "dq_max")
-    a = _vec(ddq_max, n, "ddq_max") + _vec(w_max, n, "w_max")
-    edges = [np.linspace(lo[i], hi[i], boxes + 1) for i in range(n)]
-    grids = np.stack(np.meshgrid(*[np.arange(boxes)] * n, indexing="ij"), -1).reshape(-1, n)
-    b_lo = np.stack([edges[i][grids[:, i]] for i in range(n)], -1)
-    b_hi = np.stack([edges[i][grids[:, i] + 1] for i in range(n)], -1)
-    m_abs, h = _rnea_bounds(ch, b_lo, b_hi, v)
-    return (np.einsum("bij,j->bi", m_abs, a) + h).max(axis=0)
 
 
 def _box(
@@ -983,7 +962,7 @@ def certify_ddq_max(
         bound = (np.einsum("sij,j->si", ms, ddq + w) + hs).max(axis=0)
         grav = hs.max(axis=0)
     else:
-        scale, c_lo, c_hi = _branch_and_bound(
+        scale, m_c, h_c, boxes = _branch_and_bound(
             ch, lo, hi, v, tau, ref, w, max_boxes=max_boxes, rtol=rtol, target=target
         )
         if not scale > 0.0:
@@ -992,9 +971,7 @@ def certify_ddq_max(
                 f"sub-boxes (sampled scale {target:.4g}): the torque limits leave almost "
                 "nothing beyond gravity; raise max_boxes, or tau_max"
             )
-        boxes = c_lo.shape[0]
         ddq = scale * ref
-        m_c, h_c = _rnea_bounds(ch, c_lo, c_hi, v)
         bound = (np.einsum("bij,j->bi", m_c, ddq + w) + h_c).max(axis=0)
         grav = h_c.max(axis=0)
     out = TorqueCertificate(
