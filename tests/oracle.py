@@ -244,11 +244,13 @@ def exact_kernel_excess(q, dq, lim: JointLimits, w_max, exact=False, velocity=Tr
     return m if exact else float(m)
 
 
-def exact_step_parts(q, dq, a, w, dt, lim: JointLimits, w_max):
+def exact_step_parts(q, dq, a, w, dt, lim: JointLimits, w_max, *, as_float: bool = True):
     """``(position, velocity, kernel)`` excesses of one step, exactly (floats; <= 0: kept).
 
     Position over the continuous step past either limit (rad), velocity past dq_max at
     either end (rad/s), and the next state's kernel excess as a distance (rad).
+    ``as_float=False`` returns the exact values (Fractions; ``-inf`` without position
+    limits): a positive excess below float64's smallest subnormal is not 0 there.
     """
     Q, V, G, H = _F(q), _F(dq), _F(a) + _F(w), _F(dt)
     Q1 = Q + H * V + H * H * G / 2
@@ -266,4 +268,5 @@ def exact_step_parts(q, dq, a, w, dt, lim: JointLimits, w_max):
         pos.append(_F(lim.q_min[0]) - lo)
     vel = max(abs(V), abs(V1)) - _F(lim.dq_max[0])
     ker = exact_kernel_excess(Q1, V1, lim, w_max, exact=True, velocity=False)
-    return float(max(pos)) if pos else -np.inf, float(vel), float(ker)
+    parts = (max(pos) if pos else -np.inf, vel, ker)
+    return tuple(float(x) for x in parts) if as_float else parts

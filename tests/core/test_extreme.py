@@ -16,7 +16,7 @@ limit or the kernel for the worst disturbance, exactly.
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from safe_joint_env import AccelerationBounds, JointLimits, _kernel, max_disturbance
@@ -83,16 +83,22 @@ def _check(case, uw):
             assert vel <= eps_v, ("velocity", vel, eps_v)
             assert ker <= eps_q, ("kernel", ker, eps_q)
     delta = 1e-6 * A + 2 * ctol
+    # Tightness is the exact sign: an excess below float64's smallest subnormal is real.
     if hi + delta < A:
-        parts = exact_step_parts(q, dq, hi + delta, w, dt, lim, w)
-        assert max(parts[0], parts[1], parts[2]) > 0.0, ("upper not tight", parts)
+        parts = exact_step_parts(q, dq, hi + delta, w, dt, lim, w, as_float=False)
+        assert max(parts) > 0, ("upper not tight", [float(x) for x in parts])
     if lo - delta > -A:
-        parts = exact_step_parts(q, dq, lo - delta, -w, dt, lim, w)
-        assert max(parts[0], parts[1], parts[2]) > 0.0, ("lower not tight", parts)
+        parts = exact_step_parts(q, dq, lo - delta, -w, dt, lim, w, as_float=False)
+        assert max(parts) > 0, ("lower not tight", [float(x) for x in parts])
 
 
 @settings(max_examples=250, deadline=None)
 @given(case=extreme_case(), uw=st.floats(-1.0, 1.0))
+# Found by hypothesis: a subnormal q_min whose dip excess (~1e-330 rad) float() made 0.
+@example(
+    case=(JointLimits(-5e-324, 1.0, 1.0, 1.0), 0.1, "paper", 0.0, 0.0, -3.1434555694052576e-162),
+    uw=0.0,
+)
 def test_extreme_soundness_and_tightness(case, uw):
     _check(case, uw)
 
