@@ -83,6 +83,8 @@ class PandaReachEnv(ReachEnv):
     Episodes start near the middle of every range (``init_fraction=0.1``, a neutral pose
     as in panda-gym) and targets come from the central 40 % of the ranges
     (``target_fraction=0.4``) or, for a quarter of them, with one joint next to a limit.
+    ``limits`` defaults to `panda_limits` (e.g. pass the certified limits of
+    `certified_limits` to make the action range the torque-feasible box).
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -100,6 +102,5 @@ class PandaReachEnv(ReachEnv):
                 "lookat": np.array([0.0, 0.0, 0.4]),
             },
         )
-        super().__init__(
-            panda_urdf(), PANDA_JOINTS, "panda_hand_tcp", limits=panda_limits(), **kwargs
-        )
+        kwargs.setdefault("limits", panda_limits())
+        super().__init__(panda_urdf(), PANDA_JOINTS, "panda_hand_tcp", **kwargs)

@@ -232,6 +232,17 @@ def test_panda_limits_urdf_match_datasheet():
     assert u.model.nq == 7 and u.model.nv == 7  # fingers welded
 
 
+def test_panda_takes_the_users_limits():
+    """``limits=`` replaces the datasheet limits, and the action scale follows them."""
+    lim = envs.panda_limits()
+    slow = JointLimits(lim.q_min, lim.q_max, 0.1 * lim.dq_max, 0.05 * lim.ddq_max, names=lim.names)
+    u = gym.make("SafeJoint/PandaReach-v0", limits=slow).unwrapped
+    assert u.joint_limits == slow
+    u.reset(seed=0)
+    _, _, _, _, info = u.step(np.ones(7, dtype=np.float32))
+    np.testing.assert_allclose(info["acc_command"], slow.ddq_max)
+
+
 def test_generic_reach_env_from_mjcf(tmp_path):
     xml = tmp_path / "two_link.xml"
     xml.write_text(
