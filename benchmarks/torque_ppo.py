@@ -5,8 +5,10 @@ package's hyperparameters for the env, ``train/configs/ppo.yml``) learns behind 
 robust shield with different limits:
 
 - ``PlanarReach`` (tau 6, 2.5, 0.6 N m, below what its own ``ddq_max`` needs):
-  ``certified`` (``ddq_max`` from `certify_ddq_max`) against ``uncertified`` (the env's
-  own ``ddq_max``).
+  ``certified`` (``ddq_max`` from `certify_ddq_max`), ``state`` (the same certificate,
+  ``torque_box="state"``: each step's box from the accelerations the torques realise
+  from the current state, braking planned with the certified limits) and
+  ``uncertified`` (the env's own ``ddq_max``).
 - ``PandaReach`` (the Franka datasheet torques 87 x 4, 12 x 3 N m): ``certified`` (the
   speeds 0.1 x datasheet, where a constant certificate exists, and the certified
   accelerations, given to the env as its limits: the action range is the certified
@@ -74,8 +76,12 @@ def shield_limits(robot: str, hp: dict[str, Any]) -> dict[str, Any]:
         t0 = time.perf_counter()
         cert_lim, cert = envs.certified_limits(env, lim, spec["tau"], w_max=w_own)
         wall = time.perf_counter() - t0
-        out["certified"] = (None, cert_lim, envs.torque_mode_w_max(0.0, h, dt, cert_lim.ddq_max))
-        out["uncertified"] = (None, None, w_own)
+        out["certified"] = (
+            None, cert_lim, envs.torque_mode_w_max(0.0, h, dt, cert_lim.ddq_max), {}
+        )  # fmt: skip
+        out["uncertified"] = (None, None, w_own, {})
+        # The env's action range, each step's box from the state's torque (item 3 of #25).
+        out["state"] = (None, None, w_own, {"tau_max": cert, "torque_box": "state"})
     else:
         slow = JointLimits(lim.q_min, lim.q_max, 0.1 * lim.dq_max, lim.ddq_max, names=lim.names)
         t0 = time.perf_counter()
@@ -84,13 +90,17 @@ def shield_limits(robot: str, hp: dict[str, Any]) -> dict[str, Any]:
         w_cert = envs.torque_mode_w_max(0.0, h, dt, first.ddq_max)
         cert_lim, cert = envs.certified_limits(env, slow, spec["tau"], w_max=w_cert)
         wall = time.perf_counter() - t0
-        out["certified"] = (cert_lim, None, envs.torque_mode_w_max(0.0, h, dt, cert_lim.ddq_max))
-        out["uncertified"] = (None, None, envs.torque_mode_w_max(0.0, h, dt, lim.ddq_max))
+        out["certified"] = (
+            cert_lim, None, envs.torque_mode_w_max(0.0, h, dt, cert_lim.ddq_max), {}
+        )  # fmt: skip
+        out["uncertified"] = (None, None, envs.torque_mode_w_max(0.0, h, dt, lim.ddq_max), {})
     out["_cert"] = (cert, wall)
     return out
 
 
-def make_env(robot: str, hp: dict[str, Any], env_limits: Any, limits: Any, w: np.ndarray):
+def make_env(
+    robot: str, hp: dict[str, Any], env_limits: Any, limits: Any, w: np.ndarray, extra: dict
+):
     def thunk() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
@@ -101,6 +111,7 @@ def make_env(robot: str, hp: dict[str, Any], env_limits: Any, limits: Any, w: np
         env = JointLimitShield(
             env, w_max=w, limits=limits, projection=hp.get("shield_projection", "clip"),
             intervention_penalty=hp.get("shield_intervention_penalty", 0.0), info="lean",
+            **extra,
         )  # fmt: skip
         env = JointLimitMonitor(env)
         return Monitor(env, info_keywords=("is_success",))
@@ -130,8 +141,7 @@ def run(robot: str, hp: dict[str, Any], name: str, spec: tuple, steps: int, seed
                 self.viol += int(limit_excess(info) > LIMIT_TOL)
             return True
 
-    env_limits, limits, w = spec
-    vec = DummyVecEnv([make_env(robot, hp, env_limits, limits, w) for _ in range(hp["n_envs"])])
+    vec = DummyVecEnv([make_env(robot, hp, *spec) for _ in range(hp["n_envs"])])
     vec.seed(seed)
     kwargs = {k: hp[k] for k in PPO_KEYS if k in hp}
     model = PPO("MlpPolicy", vec, seed=seed, device="cpu", verbose=0, **kwargs)
@@ -139,7 +149,8 @@ def run(robot: str, hp: dict[str, Any], name: str, spec: tuple, steps: int, seed
     t0 = time.perf_counter()
     model.learn(steps, callback=cb)
     train_wall = time.perf_counter() - t0
-    env = make_env(robot, hp, env_limits, limits, w)()
+    env = make_env(robot, hp, *spec)()
+    limits = spec[1]
     succ, lengths, sat_eval, viol_eval = 0, [], 0, 0
     for ep in range(episodes):
         obs, _ = env.reset(seed=10_000 + ep)

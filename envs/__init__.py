@@ -33,6 +33,7 @@ from safe_joint_env.envs.torque import (
     TorqueLimitError,
     certified_limits,
     certify_ddq_max,
+    reuse_certificate,
     sampled_torque,
 )
 
@@ -57,6 +58,7 @@ __all__ = [
     "panda_limits",
     "panda_urdf",
     "register_envs",
+    "reuse_certificate",
     "sampled_torque",
     "torque_mode_w_max",
     "urdf_joint_limits",

@@ -44,6 +44,7 @@ __all__ = [
     "TorqueLimitError",
     "certified_limits",
     "certify_ddq_max",
+    "reuse_certificate",
     "sampled_torque",
 ]
 
@@ -74,6 +75,10 @@ class TorqueCertificate(NamedTuple):
         method: ``"interval"`` (sound) or ``"sample"`` (an estimate, not a certificate).
         certified: True for ``"interval"``.
         joints: Joint names.
+        cover_lo, cover_hi: The cover's sub-boxes, (boxes, n) rad: they partition the
+            position box (``method="sample"``: the whole box, one row).
+        cover_scale: The scale each sub-box certifies on its own, (boxes,), for every
+            ``|dq| <= dq_max`` (``>= scale``; `ddq_max_at` uses it).
     """
 
     ddq_max: NDArray[np.float64]
@@ -91,6 +96,65 @@ class TorqueCertificate(NamedTuple):
     method: str
     certified: bool
     joints: tuple[str, ...]
+    cover_lo: NDArray[np.float64]
+    cover_hi: NDArray[np.float64]
+    cover_scale: NDArray[np.float64]
+
+    def ddq_max_at(
+        self, q: ArrayLike, dq: ArrayLike, dt: float, ddq_cap: ArrayLike
+    ) -> NDArray[np.float64]:
+        """Acceleration limits the torques realise over the next control step, rad/s^2.
+
+        The positions a step of ``dt`` can reach from ``(q, dq)`` with accelerations up to
+        ``ddq_cap + w_max`` lie in ``q - max(-dq, 0) dt - a dt^2 / 2 <= q' <= q + max(dq, 0)
+        dt + a dt^2 / 2``; the limits are ``s * ddq_ref`` with ``s`` the smallest
+        ``cover_scale`` of the sub-boxes that range meets, clipped into ``[ddq_max,
+        ddq_cap]``. A range that leaves the certified position box gets ``ddq_max``.
+        Sound for every velocity ``|dq'| <= dq_max`` the step passes through, like
+        ``ddq_max`` itself (the sub-boxes' bounds hold for all of them).
+
+        Args:
+            q: Joint positions, rad, shape (..., n).
+            dq: Joint velocities, rad/s, same shape.
+            dt: Control period, s (> 0).
+            ddq_cap: The largest acceleration wanted, rad/s^2, scalar or (n,), ``>= 0``
+                (e.g. the env's own ``ddq_max``).
+
+        Returns:
+            Limits of the state's shape, ``ddq_max <= limits <= max(ddq_cap, ddq_max)``.
+
+        Raises:
+            ValueError: a non-finite state, ``dt`` not finite and > 0, or a negative or
+                non-finite ``ddq_cap`` (names the joint).
+        """
+        n = self.ddq_max.size
+        qa = np.asarray(q, dtype=np.float64)
+        va = np.asarray(dq, dtype=np.float64)
+        if qa.shape != va.shape or qa.shape[-1:] != (n,):
+            raise ValueError(
+                f"Expected q and dq of one shape (..., {n}), got {qa.shape} and {va.shape}"
+            )
+        if not (np.isfinite(qa).all() and np.isfinite(va).all()):
+            raise ValueError("Expected a finite state (q, dq)")
+        if not (isinstance(dt, float | int) and np.isfinite(dt) and dt > 0):
+            raise ValueError(f"Expected dt to be finite and > 0, got {dt!r}")
+        cap = _vec(ddq_cap, n, "ddq_cap", names=self.joints)
+        if not (np.isfinite(cap) & (cap >= 0)).all():
+            j = int(np.flatnonzero(~(np.isfinite(cap) & (cap >= 0)))[0])
+            raise ValueError(
+                f"Expected ddq_cap >= 0 and finite for joint {self.joints[j]!r}, got {cap[j]}"
+            )
+        reach = 0.5 * (np.maximum(cap, self.ddq_max) + self.w_max) * dt * dt
+        lo = qa - np.maximum(-va, 0.0) * dt - reach
+        hi = qa + np.maximum(va, 0.0) * dt + reach
+        inside = ((lo >= self.q_min) & (hi <= self.q_max)).all(axis=-1)
+        meets = ((self.cover_lo <= hi[..., None, :]) & (self.cover_hi >= lo[..., None, :])).all(
+            axis=-1
+        )
+        s = np.where(meets, self.cover_scale, np.inf).min(axis=-1)
+        s = np.where(inside, s, self.scale)
+        out = np.minimum(np.maximum(s[..., None] * self.ddq_ref, self.ddq_max), cap)
+        return np.maximum(out, self.ddq_max)
 
 
 # ------------------------------------------------------------------ the model
@@ -637,7 +701,7 @@ def _branch_and_bound(
     max_boxes: int,
     rtol: float,
     target: float,
-) -> tuple[float, NDArray, NDArray, int]:
+) -> tuple[float, NDArray, NDArray, int, NDArray, NDArray, NDArray]:
     """Certified minimum of the box scale over the position box, and what certifies it.
 
     Repeatedly bisects the worst sub-boxes (lowest certified scale) along their widest
@@ -647,9 +711,9 @@ def _branch_and_bound(
     the true minimum) or the cover holds ``max_boxes`` sub-boxes.
 
     Returns:
-        ``(scale, |M| bounds (B, n, n), |h| bounds (B, n), B)`` for the B sub-boxes of
-        the final cover, each with the bounds that certified it (its own, or its
-        parent's where those gave the larger scale).
+        ``(scale, |M| bounds (B, n, n), |h| bounds (B, n), B, lo (B, n), hi (B, n),
+        scales (B,))`` for the B sub-boxes of the final cover, each with the bounds
+        that certified it (its own, or its parent's where those gave the larger scale).
     """
     n = q_lo.size
     lo, hi = q_lo[None, :].copy(), q_hi[None, :].copy()
@@ -670,7 +734,8 @@ def _branch_and_bound(
         worst = float(s.min())
         if worst >= target * (1.0 - rtol) or lo.shape[0] >= max_boxes or not weight.any():
             # One part in 1e12 off: the caller's products then stay below tau_max.
-            return worst * (1.0 - 1e-12), mb, hb, lo.shape[0]
+            shrink = 1.0 - 1e-12
+            return worst * shrink, mb, hb, lo.shape[0], lo, hi, s * shrink
         k = max(1, min(256, lo.shape[0] // 2 + 1, max_boxes - lo.shape[0]))
         idx = np.argsort(s)[:k]
         pl, ph = lo[idx], hi[idx]
@@ -961,8 +1026,9 @@ def certify_ddq_max(
         ddq = scale * ref
         bound = (np.einsum("sij,j->si", ms, ddq + w) + hs).max(axis=0)
         grav = hs.max(axis=0)
+        c_lo, c_hi, c_s = lo[None], hi[None], np.array([scale])
     else:
-        scale, m_c, h_c, boxes = _branch_and_bound(
+        scale, m_c, h_c, boxes, c_lo, c_hi, c_s = _branch_and_bound(
             ch, lo, hi, v, tau, ref, w, max_boxes=max_boxes, rtol=rtol, target=target
         )
         if not scale > 0.0:
@@ -990,6 +1056,9 @@ def certify_ddq_max(
         method=method,
         certified=method == "interval",
         joints=tuple(ch.names),
+        cover_lo=np.array(c_lo),
+        cover_hi=np.array(c_hi),
+        cover_scale=np.array(c_s),
     )
     for a in out:
         if isinstance(a, np.ndarray):
@@ -1050,3 +1119,47 @@ def certified_limits(
     ddq = np.minimum(limits.ddq_max, cert.ddq_max)
     out = JointLimits(limits.q_min, limits.q_max, limits.dq_max, ddq, names=limits.names)
     return out, cert
+
+
+def reuse_certificate(
+    cert: TorqueCertificate, limits: JointLimits, *, w_max: ArrayLike = 0.0
+) -> JointLimits:
+    """``limits`` with ``ddq_max`` lowered to a certificate computed before (no new search).
+
+    Args:
+        cert: A certificate of `certify_ddq_max` (``method="interval"``).
+        limits: Joint limits whose box the certificate must contain: positions (finite
+            ones; unlimited joints need ``[-pi, pi]``) and velocities.
+        w_max: The disturbance bound the limits must cover, ``<= cert.w_max``.
+
+    Raises:
+        ValueError: a sampled certificate, other joints, or a box, velocity or
+            ``w_max`` the certificate does not cover (names the joint and the values).
+    """
+    if not isinstance(cert, TorqueCertificate):
+        raise TypeError(f"Expected cert to be a TorqueCertificate, got {type(cert).__name__}")
+    if not cert.certified:
+        raise ValueError("Expected a certified (method='interval') TorqueCertificate")
+    n = limits.n
+    if limits.names and tuple(limits.names) != cert.joints:
+        raise ValueError(f"The certificate covers joints {cert.joints}, got {limits.names}")
+    if cert.ddq_max.size != n:
+        raise ValueError(f"Expected a certificate of {n} joints, got {cert.ddq_max.size}")
+    w = _vec(w_max, n, "w_max")
+    fin = np.isfinite
+    q_lo = np.where(fin(limits.q_min), limits.q_min, -np.pi)
+    q_hi = np.where(fin(limits.q_max), limits.q_max, np.pi)
+    for what, bad, have, want in (
+        ("q_min", q_lo < cert.q_min, q_lo, cert.q_min),
+        ("q_max", q_hi > cert.q_max, q_hi, cert.q_max),
+        ("dq_max", limits.dq_max > cert.dq_max, limits.dq_max, cert.dq_max),
+        ("w_max", ~(w <= cert.w_max), w, cert.w_max),
+    ):
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"The certificate does not cover {what}={have[j]} of joint {cert.joints[j]!r} "
+                f"(it certifies {want[j]})"
+            )
+    ddq = np.minimum(limits.ddq_max, cert.ddq_max)
+    return JointLimits(limits.q_min, limits.q_max, limits.dq_max, ddq, names=limits.names)

@@ -774,6 +774,57 @@ class Projector:
         # tuple.__new__ skips the NamedTuple's Python-level __new__ (a per-step cost)
         return _new_tuple(ShieldStep, (self._action.copy(), r[1], r[2], r[3], r[4], r[5]))
 
+    def step_widened(
+        self,
+        q: NDArray[np.float64],
+        dq: NDArray[np.float64],
+        action: NDArray[np.float64],
+        ddq_clip: NDArray[np.float64],
+    ) -> ShieldStep:
+        """`step` for a state that can realise accelerations up to ``ddq_clip >= ddq_max``.
+
+        The box is the same formulas (Alg. 1-3) with ``ddq_clip`` in place of the
+        acceleration limit ``ddq_max``, while the braking capability that the kernel
+        and the viability constraint assume stays ``ddq_max - w_max``: every command
+        keeps the joint inside its limits over the step and leads to a state of the
+        same kernel, from which the ``ddq_max`` box is non-empty again. The box
+        contains the ``ddq_max`` box (only sides set by the acceleration limit move),
+        up to rounding at the kernel's edge, where that box collapses crossed bounds.
+        For a state-dependent limit such as torque limits
+        (`TorqueCertificate.ddq_max_at`): ``ddq_max`` is what every state can realise,
+        ``ddq_clip`` what this one can. The action map is unchanged; with
+        ``scale=True`` the action box maps onto the wider box. ``w_max`` must cover
+        disturbances of commands up to ``ddq_clip`` (e.g. an integrator's error that
+        grows with the acceleration). The position slack of docs/core.md covers
+        rounding of steps with accelerations up to ``ddq_max``.
+
+        Raises:
+            ValueError: ``ddq_clip`` not of shape (n,), not finite or below ``ddq_max``
+                (names the joint and the value).
+        """
+        work = self._work
+        n = self._center.size
+        ddq = self._bounds._kparams[_kernel.P_DDQMAX]
+        clip = np.asarray(ddq_clip, dtype=np.float64)
+        if clip.shape != (n,):
+            raise ValueError(f"Expected ddq_clip to have shape ({n},), got {clip.shape}")
+        ok = np.isfinite(clip) & (clip >= ddq)
+        if not ok.all():
+            j = int(np.flatnonzero(~ok)[0])
+            raise ValueError(
+                f"Expected ddq_clip finite and >= ddq_max ({float(ddq[j])!r}), got "
+                f"{float(clip[j])!r} for {self._bounds.limits.label(j)}"
+            )
+        rows = work[: _kernel.PARAM_ROWS * n].reshape(_kernel.PARAM_ROWS, n)
+        half = work[(_kernel.PARAM_ROWS + 1) * n : (_kernel.PARAM_ROWS + 2) * n]
+        rows[_kernel.P_DDQMAX] = clip
+        half[:] = self._half * (clip / ddq)  # the same action -> acceleration map
+        try:
+            return self.step(q, dq, action)
+        finally:
+            rows[_kernel.P_DDQMAX] = ddq
+            half[:] = self._half
+
     def last_all(self) -> StepArrays:
         """Copies of every array of the last `step` (one copy of the kernel's rows)."""
         o = self._views.copy()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -51,11 +51,17 @@ __all__ = [
     "INFO_MODES",
     "LEAN_KEYS",
     "PROJECTIONS",
+    "TORQUE_BOXES",
     "InfoMode",
     "JointLimitShield",
     "Projection",
     "ShieldConfig",
+    "TorqueBox",
 ]
+
+#: How ``tau_max`` limits the box: the certified constant ``ddq_max``, or per state.
+TorqueBox = Literal["constant", "state"]
+TORQUE_BOXES: tuple[str, ...] = ("constant", "state")
 
 _F64 = np.dtype(np.float64)
 _F32 = np.dtype(np.float32)
@@ -121,7 +127,17 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             to what [`certify_ddq_max`][safe_joint_env.envs.torque.certify_ddq_max]
             proves the torques can realise over the whole joint box, for accelerations
             up to ``ddq_max + w_max`` (``torque_certificate`` keeps the certificate;
-            the action scale stays the env's). Needs the ``envs`` extra.
+            the action scale stays the env's). Or a `TorqueCertificate` computed before
+            (for these joints, covering the limits and ``w_max``: `reuse_certificate`),
+            which saves the search when making many envs. Needs the ``envs`` extra.
+        torque_box: With ``tau_max``: ``"constant"`` (the certified ``ddq_max`` on
+            every step) or ``"state"``: each step's box uses the accelerations the
+            torques realise from the current state over the step
+            (`TorqueCertificate.ddq_max_at`, up to the env's own ``ddq_max``), while
+            braking is still planned with the certified ``ddq_max``
+            (`Projector.step_widened`): more of the torque where the arm can use it,
+            the same guarantee. ``w_max`` must then cover disturbances of commands up
+            to the env's ``ddq_max`` (torque mode's Euler term grows with them).
 
     ``info`` keys added on every step (arrays have shape (n,)):
         ``shield_acc_proposed``, ``shield_acc_applied``, ``shield_lower``,
@@ -168,7 +184,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         bound: DisturbanceBound = "paper",
         actions_are_accelerations: bool = False,
         info: InfoMode = "full",
-        tau_max: ArrayLike | None = None,
+        tau_max: ArrayLike | Any | None = None,
+        torque_box: TorqueBox = "constant",
     ) -> None:
         if not isinstance(env.action_space, gym.spaces.Box):
             raise TypeError(
@@ -193,6 +210,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             actions_are_accelerations=actions_are_accelerations,
             info=info,
             tau_max=tau_max,
+            torque_box=torque_box,
         )
         gym.ActionWrapper.__init__(self, env)
         cfg = config_from(
@@ -208,13 +226,28 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         self.joint_limits: JointLimits = access.limits
         #: The torque certificate of ``ddq_max`` (``tau_max`` given), else None.
         self.torque_certificate: Any = None
+        if torque_box not in TORQUE_BOXES:
+            raise ValueError(f"Expected torque_box to be one of {TORQUE_BOXES}, got {torque_box!r}")
+        if torque_box == "state" and tau_max is None:
+            raise ValueError("torque_box='state' needs tau_max (the torque limits to certify)")
+        #: ``"constant"`` or ``"state"``: how ``tau_max`` limits the box (see ``torque_box``).
+        self.torque_box: TorqueBox = torque_box
+        self._torque_cap = access.limits.ddq_max
         if tau_max is not None:
             # Lazy: the certificate needs the env's MuJoCo model (the envs extra).
-            from safe_joint_env.envs.torque import certified_limits
-
-            self.joint_limits, self.torque_certificate = certified_limits(
-                env, access.limits, tau_max, w_max=cfg.w_max
+            from safe_joint_env.envs.torque import (
+                TorqueCertificate,
+                certified_limits,
+                reuse_certificate,
             )
+
+            if isinstance(tau_max, TorqueCertificate):
+                self.joint_limits = reuse_certificate(tau_max, access.limits, w_max=cfg.w_max)
+                self.torque_certificate = tau_max
+            else:
+                self.joint_limits, self.torque_certificate = certified_limits(
+                    env, access.limits, tau_max, w_max=cfg.w_max
+                )
         self.dt = access.dt
         n = self.joint_limits.n
         shape = env.action_space.shape
@@ -242,6 +275,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             self._map.center, self._map.half, scale=cfg.scale, brake=cfg.brake
         )
         self._brake = cfg.brake
+        self._state_box = torque_box == "state"
         self._shape = (n,)
         self._budget = self.bounds.w_max + 1e-12 * self.joint_limits.ddq_max
         # An AccelerationDisturbance below whose bound fits the budget cannot exceed it:
@@ -395,7 +429,11 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         q, dq = self._read_state()
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
-        r = self._projector.step(q, dq, acc)  # a non-finite state raises its StateError
+        if self._state_box:
+            clip = self.torque_certificate.ddq_max_at(q, dq, self.dt, self._torque_cap)
+            r = self._projector.step_widened(q, dq, acc, clip)
+        else:
+            r = self._projector.step(q, dq, acc)  # a non-finite state raises its StateError
         if r.invalid and not self._brake:
             self._raise_bad(a, acc)
         if self._custom_map:

@@ -20,6 +20,7 @@ from safe_joint_env.envs.torque import (
     TorqueLimitError,
     certified_limits,
     certify_ddq_max,
+    reuse_certificate,
     sampled_torque,
 )
 
@@ -421,3 +422,114 @@ def test_own_robot_doc_torque_block_runs():
     exec(compile(block, "docs/own-robot.md torque block", "exec"), ns)
     assert ns["cert"].certified and 0.3 < ns["cert"].scale < 0.6
     assert (ns["c"].margin >= 0.0).all()
+
+
+# ------------------------------------------------------- state-dependent box
+PLANAR_TAU = np.array([6.0, 2.5, 0.6])
+
+
+@pytest.fixture(scope="module")
+def planar_cert():
+    import safe_joint_env.envs  # noqa: F401
+
+    env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=PLANAR_TAU)
+    lim = env.unwrapped.joint_limits
+    _, cert = certified_limits(env, lim, PLANAR_TAU, w_max=0.4)
+    return env, lim, cert
+
+
+def test_cover_partitions_the_box_and_each_scale_holds(planar_cert):
+    """The cover's sub-boxes tile the position box; each one's own scale holds at MuJoCo
+    states inside it (velocities at +-dq_max and within)."""
+    env, _, cert = planar_cert
+    lo, hi, s = cert.cover_lo, cert.cover_hi, cert.cover_scale
+    assert lo.shape == hi.shape == (cert.boxes, 3) and s.shape == (cert.boxes,)
+    assert (lo >= cert.q_min).all() and (hi <= cert.q_max).all()
+    np.testing.assert_allclose(np.prod(hi - lo, axis=1).sum(), np.prod(cert.q_max - cert.q_min))
+    assert s.min() >= cert.scale and s.max() > 1.05 * cert.scale
+    m = env.unwrapped.model
+    ch = T._Chain(m, None)
+    rng = np.random.default_rng(0)
+    for b in rng.choice(cert.boxes, 40, replace=False):
+        q = rng.uniform(lo[b], hi[b], (30, 3))
+        q[0], q[1] = lo[b], hi[b]
+        dq = rng.choice([-1.0, 1.0], (30, 3)) * cert.dq_max
+        dq[::3] = rng.uniform(-cert.dq_max, cert.dq_max, (10, 3))
+        m_s, h_s = T._point_terms(m, ch, q, dq)
+        need = np.einsum("sij,j->si", m_s, s[b] * cert.ddq_ref + cert.w_max) + h_s
+        assert (need <= PLANAR_TAU * (1 + 1e-9)).all(), (b, need.max(axis=0))
+
+
+def test_ddq_max_at_stays_between_the_certificate_and_the_cap(planar_cert):
+    _, lim, cert = planar_cert
+    rng = np.random.default_rng(1)
+    q = rng.uniform(lim.q_min, lim.q_max, (500, 3))
+    dq = rng.uniform(-lim.dq_max, lim.dq_max, (500, 3))
+    a = cert.ddq_max_at(q, dq, 0.05, lim.ddq_max)
+    assert a.shape == (500, 3)
+    assert (a >= cert.ddq_max).all() and (a <= lim.ddq_max).all()
+    assert (a > cert.ddq_max * 1.05).any()  # some states give more than the constant
+    # A step that may leave the certified box gets the constant limits.
+    edge = cert.ddq_max_at(lim.q_max, lim.dq_max, 0.05, lim.ddq_max)
+    np.testing.assert_array_equal(edge, cert.ddq_max)
+    # Monotone in the step: a longer step meets more sub-boxes, never a larger limit.
+    longer = cert.ddq_max_at(q, dq, 0.2, lim.ddq_max)
+    assert (longer <= a).all()
+    with pytest.raises(ValueError, match=r"ddq_cap >= 0 and finite for joint 'joint2', got -1"):
+        cert.ddq_max_at(q[0], dq[0], 0.05, [1.0, -1.0, 1.0])
+    with pytest.raises(ValueError, match="dt to be finite and > 0, got 0"):
+        cert.ddq_max_at(q[0], dq[0], 0, 1.0)
+    with pytest.raises(ValueError, match="finite state"):
+        cert.ddq_max_at([np.nan, 0, 0], dq[0], 0.05, 1.0)
+    with pytest.raises(ValueError, match=r"one shape \(\.\.\., 3\)"):
+        cert.ddq_max_at(q[0, :2], dq[0, :2], 0.05, 1.0)
+
+
+@pytest.mark.parametrize("agent", ["bang_bang", "adversarial"])
+def test_state_box_uses_more_torque_and_never_saturates(planar_cert, agent):
+    """torque_box="state": boxes beyond the constant certified limits, 0 saturations."""
+    _, lim, cert = planar_cert
+    env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=PLANAR_TAU)
+    sh = JointLimitShield(env, w_max=0.4, tau_max=cert, torque_box="state")
+    assert sh.torque_certificate is cert and sh.torque_box == "state"
+    rng = np.random.default_rng(2)
+    sh.reset(seed=3)
+    sat = viol = wider = 0
+    sign = np.ones(3)
+    for _ in range(400):
+        _, dq = env.unwrapped.joint_state()
+        if agent == "bang_bang":
+            sign = np.where(rng.random(3) < 0.1, -sign, sign)
+            a = sign
+        else:
+            a = np.where(dq >= 0.0, 1.0, -1.0)
+        _, _, term, trunc, info = sh.step(a)
+        sat += int(info["torque_saturated"].sum())
+        wider += int((np.abs(info["shield_acc_applied"]) > cert.ddq_max * (1 + 1e-9)).any())
+        viol += int(
+            (info["joint_q_min"] < lim.q_min).any()
+            or (info["joint_q_max"] > lim.q_max).any()
+            or (info["joint_dq_abs_max"] > lim.dq_max).any()
+        )
+        if term or trunc:
+            sh.reset()
+    assert sat == 0 and viol == 0
+    assert wider > 0
+
+
+def test_reuse_certificate_and_torque_box_errors(planar_cert):
+    env, lim, cert = planar_cert
+    again = reuse_certificate(cert, lim, w_max=0.4)
+    np.testing.assert_array_equal(again.ddq_max, np.minimum(lim.ddq_max, cert.ddq_max))
+    with pytest.raises(ValueError, match=r"does not cover w_max=0.5 of joint 'joint1'"):
+        reuse_certificate(cert, lim, w_max=0.5)
+    fast = JointLimits(lim.q_min, lim.q_max, 2 * lim.dq_max, lim.ddq_max, names=lim.names)
+    with pytest.raises(ValueError, match=r"does not cover dq_max=4\.0 of joint 'joint1'"):
+        reuse_certificate(cert, fast, w_max=0.4)
+    with pytest.raises(ValueError, match=r"torque_box='state' needs tau_max"):
+        JointLimitShield(env, w_max=0.4, torque_box="state")
+    with pytest.raises(ValueError, match="Expected torque_box to be one of"):
+        JointLimitShield(env, w_max=0.4, tau_max=cert, torque_box="polytope")
+    est = certify_ddq_max(env, tau_max=PLANAR_TAU, dq_max=lim.dq_max, method="sample")
+    with pytest.raises(ValueError, match="certified"):
+        reuse_certificate(est, lim)
