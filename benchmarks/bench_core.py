@@ -42,7 +42,21 @@ def machine() -> str:
 
 
 def git_state() -> str:
-    """The checkout's short commit and whether the library or benchmarks are modified."""
+    """The checkout's short commit and whether the library or benchmarks are modified.
+
+    Read once per process (the first call; `main` functions call it first): a long
+    run reports the commit its code came from, even if the checkout moves meanwhile.
+    """
+    global _GIT_STATE
+    if _GIT_STATE is None:
+        _GIT_STATE = _read_git_state()
+    return _GIT_STATE
+
+
+_GIT_STATE: str | None = None
+
+
+def _read_git_state() -> str:
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True

@@ -191,6 +191,7 @@ def main() -> None:
     ap.add_argument("--shields", nargs="+", default=None, help="default: all of the robot's")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    git_state()  # the commit the code came from, before hours of training
     spec = ROBOTS[args.robot]
     hp = load_hyperparams("ppo", spec["id"])
     steps = args.steps or int(hp["n_timesteps"])
