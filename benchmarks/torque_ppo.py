@@ -74,7 +74,9 @@ def shield_limits(robot: str, hp: dict[str, Any]) -> dict[str, Any]:
     if robot == "PlanarReach":
         w_own = envs.torque_mode_w_max(0.0, h, dt, lim.ddq_max)
         t0 = time.perf_counter()
-        cert_lim, cert = envs.certified_limits(env, lim, spec["tau"], w_max=w_own)
+        cert_lim, cert = envs.certified_limits(
+            env, lim, spec["tau"], w_max=w_own, speed_levels=(0.25, 0.5, 0.75)
+        )
         wall = time.perf_counter() - t0
         out["certified"] = (
             None, cert_lim, envs.torque_mode_w_max(0.0, h, dt, cert_lim.ddq_max), {}

@@ -48,6 +48,9 @@ __all__ = [
     "sampled_torque",
 ]
 
+#: The ``speed_levels`` a shield with ``torque_box="state"`` certifies (fractions of dq_max).
+STATE_SPEED_LEVELS: tuple[float, ...] = (0.25, 0.5, 0.75)
+
 Method = Literal["interval", "sample"]
 METHODS: tuple[str, ...] = ("interval", "sample")
 
@@ -77,8 +80,10 @@ class TorqueCertificate(NamedTuple):
         joints: Joint names.
         cover_lo, cover_hi: The cover's sub-boxes, (boxes, n) rad: they partition the
             position box (``method="sample"``: the whole box, one row).
-        cover_scale: The scale each sub-box certifies on its own, (boxes,), for every
-            ``|dq| <= dq_max`` (``>= scale``; `ddq_max_at` uses it).
+        cover_speed: Speed fractions ``f`` (L,), ascending, the last 1.0.
+        cover_scale: The scale each sub-box certifies on its own, (L, boxes): row k for
+            every ``|dq| <= cover_speed[k] * dq_max`` (``>= scale``; `ddq_max_at` uses
+            it; rows below 1 with ``speed_levels`` of `certify_ddq_max`).
     """
 
     ddq_max: NDArray[np.float64]
@@ -98,6 +103,7 @@ class TorqueCertificate(NamedTuple):
     joints: tuple[str, ...]
     cover_lo: NDArray[np.float64]
     cover_hi: NDArray[np.float64]
+    cover_speed: NDArray[np.float64]
     cover_scale: NDArray[np.float64]
 
     def ddq_max_at(
@@ -109,9 +115,10 @@ class TorqueCertificate(NamedTuple):
         ``ddq_cap + w_max`` lie in ``q - max(-dq, 0) dt - a dt^2 / 2 <= q' <= q + max(dq, 0)
         dt + a dt^2 / 2``; the limits are ``s * ddq_ref`` with ``s`` the smallest
         ``cover_scale`` of the sub-boxes that range meets, clipped into ``[ddq_max,
-        ddq_cap]``. A range that leaves the certified position box gets ``ddq_max``.
-        Sound for every velocity ``|dq'| <= dq_max`` the step passes through, like
-        ``ddq_max`` itself (the sub-boxes' bounds hold for all of them).
+        ddq_cap]``, from the ``cover_scale`` row of the slowest ``cover_speed`` level
+        above every speed the step can pass through (``|dq| + a dt``). A range that
+        leaves the certified position box gets ``ddq_max``. Like ``ddq_max`` itself it
+        presumes ``|dq'| <= dq_max`` during the step (the shield keeps it).
 
         Args:
             q: Joint positions, rad, shape (..., n).
@@ -144,14 +151,18 @@ class TorqueCertificate(NamedTuple):
             raise ValueError(
                 f"Expected ddq_cap >= 0 and finite for joint {self.joints[j]!r}, got {cap[j]}"
             )
-        reach = 0.5 * (np.maximum(cap, self.ddq_max) + self.w_max) * dt * dt
+        acc = np.maximum(cap, self.ddq_max) + self.w_max
+        reach = 0.5 * acc * dt * dt
         lo = qa - np.maximum(-va, 0.0) * dt - reach
         hi = qa + np.maximum(va, 0.0) * dt + reach
         inside = ((lo >= self.q_min) & (hi <= self.q_max)).all(axis=-1)
         meets = ((self.cover_lo <= hi[..., None, :]) & (self.cover_hi >= lo[..., None, :])).all(
             axis=-1
         )
-        s = np.where(meets, self.cover_scale, np.inf).min(axis=-1)
+        # The slowest speed level that covers every velocity of the step.
+        frac = ((np.abs(va) + acc * dt) / self.dq_max).max(axis=-1)
+        level = np.minimum(np.searchsorted(self.cover_speed, frac), self.cover_speed.size - 1)
+        s = np.where(meets, self.cover_scale[level], np.inf).min(axis=-1)
         s = np.where(inside, s, self.scale)
         out = np.minimum(np.maximum(s[..., None] * self.ddq_ref, self.ddq_max), cap)
         return np.maximum(out, self.ddq_max)
@@ -763,6 +774,34 @@ def _branch_and_bound(
         s = np.concatenate([s[keep], np.maximum(s_new, s[two])])
 
 
+def _speed_scales(
+    ch: _Chain,
+    lo: NDArray,
+    hi: NDArray,
+    dq_max: NDArray,
+    tau: NDArray,
+    ref: NDArray,
+    w: NDArray,
+    speeds: NDArray,
+    full: NDArray,
+    chunk: int = 512,
+) -> NDArray:
+    """Each sub-box's scale for ``|dq| <= f dq_max``, f in ``speeds`` (ascending, last 1).
+
+    ``full`` (B,) is the branch and bound's scale at full speed. A bound for faster
+    states holds for slower ones, so each level keeps the larger of its own and every
+    faster level's scale. Returns (L, B).
+    """
+    out = np.empty((speeds.size, lo.shape[0]))
+    out[-1] = full
+    for k in range(speeds.size - 2, -1, -1):
+        for a in range(0, lo.shape[0], chunk):
+            mb, hb = _rnea_bounds(ch, lo[a : a + chunk], hi[a : a + chunk], speeds[k] * dq_max)
+            s, _ = _scale_of(mb, hb, tau, ref, w)
+            out[k, a : a + chunk] = np.maximum(s * (1.0 - 1e-12), out[k + 1, a : a + chunk])
+    return out
+
+
 # --------------------------------------------------------------- sampling
 def _point_terms(m: mujoco.MjModel, ch: _Chain, q: NDArray, dq: NDArray) -> tuple[NDArray, NDArray]:
     """``|M_ij(q)|`` (S, n, n) and ``|h_i(q, dq)|`` (S, n) at exact states, by MuJoCo."""
@@ -930,6 +969,7 @@ def certify_ddq_max(
     max_boxes: int = 4096,
     samples: int = 2048,
     seed: int = 0,
+    speed_levels: Sequence[float] = (),
 ) -> TorqueCertificate:
     """Acceleration limits that the torque limits can always realise.
 
@@ -964,6 +1004,10 @@ def certify_ddq_max(
         max_boxes: Largest cover of the position box the branch and bound builds.
         samples: States sampled for the target scale and the cross-check.
         seed: Seed of the sampling.
+        speed_levels: Fractions ``f`` in (0, 1) of ``dq_max`` at which each sub-box's
+            scale is certified again, for ``|dq| <= f dq_max`` (``cover_scale`` rows;
+            the velocity forces shrink as ``f^2``): what `TorqueCertificate.ddq_max_at`
+            gives slow states. Each level costs one pass over the cover.
 
     Returns:
         A `TorqueCertificate`.
@@ -1001,6 +1045,10 @@ def certify_ddq_max(
         raise ValueError(f"Expected 0 <= rtol < 1, got {rtol!r}")
     if not (isinstance(max_boxes, int) and max_boxes >= 1):
         raise ValueError(f"Expected max_boxes to be a positive int, got {max_boxes!r}")
+    levels = np.asarray(speed_levels, dtype=np.float64).reshape(-1)
+    if not ((levels > 0) & (levels < 1)).all():
+        raise ValueError(f"Expected speed_levels in (0, 1), got {list(speed_levels)!r}")
+    speeds = np.append(np.unique(levels), 1.0)
     # Sampled states: the target of the search and the scale of method="sample".
     qs, dqs = _sample_states(lo, hi, v, samples, seed, inner=False)
     ms, hs = _point_terms(m, ch, qs, dqs)
@@ -1026,7 +1074,8 @@ def certify_ddq_max(
         ddq = scale * ref
         bound = (np.einsum("sij,j->si", ms, ddq + w) + hs).max(axis=0)
         grav = hs.max(axis=0)
-        c_lo, c_hi, c_s = lo[None], hi[None], np.array([scale])
+        c_lo, c_hi = lo[None], hi[None]
+        c_s = np.full((speeds.size, 1), scale)
     else:
         scale, m_c, h_c, boxes, c_lo, c_hi, c_s = _branch_and_bound(
             ch, lo, hi, v, tau, ref, w, max_boxes=max_boxes, rtol=rtol, target=target
@@ -1040,6 +1089,7 @@ def certify_ddq_max(
         ddq = scale * ref
         bound = (np.einsum("bij,j->bi", m_c, ddq + w) + h_c).max(axis=0)
         grav = h_c.max(axis=0)
+        c_s = _speed_scales(ch, c_lo, c_hi, v, tau, ref, w, speeds, c_s)
     out = TorqueCertificate(
         ddq_max=np.array(ddq),
         scale=float(scale),
@@ -1058,6 +1108,7 @@ def certify_ddq_max(
         joints=tuple(ch.names),
         cover_lo=np.array(c_lo),
         cover_hi=np.array(c_hi),
+        cover_speed=speeds,
         cover_scale=np.array(c_s),
     )
     for a in out:

@@ -133,7 +133,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         torque_box: With ``tau_max``: ``"constant"`` (the certified ``ddq_max`` on
             every step) or ``"state"``: each step's box uses the accelerations the
             torques realise from the current state over the step
-            (`TorqueCertificate.ddq_max_at`, up to the env's own ``ddq_max``), while
+            (`TorqueCertificate.ddq_max_at`, up to the env's own ``ddq_max``; the
+            certificate then also covers slower speeds, ``STATE_SPEED_LEVELS``), while
             braking is still planned with the certified ``ddq_max``
             (`Projector.step_widened`): more of the torque where the arm can use it,
             the same guarantee. ``w_max`` must then cover disturbances of commands up
@@ -236,6 +237,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         if tau_max is not None:
             # Lazy: the certificate needs the env's MuJoCo model (the envs extra).
             from safe_joint_env.envs.torque import (
+                STATE_SPEED_LEVELS,
                 TorqueCertificate,
                 certified_limits,
                 reuse_certificate,
@@ -245,8 +247,9 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
                 self.joint_limits = reuse_certificate(tau_max, access.limits, w_max=cfg.w_max)
                 self.torque_certificate = tau_max
             else:
+                levels = STATE_SPEED_LEVELS if torque_box == "state" else ()
                 self.joint_limits, self.torque_certificate = certified_limits(
-                    env, access.limits, tau_max, w_max=cfg.w_max
+                    env, access.limits, tau_max, w_max=cfg.w_max, speed_levels=levels
                 )
         self.dt = access.dt
         n = self.joint_limits.n

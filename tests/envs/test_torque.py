@@ -434,7 +434,7 @@ def planar_cert():
 
     env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=PLANAR_TAU)
     lim = env.unwrapped.joint_limits
-    _, cert = certified_limits(env, lim, PLANAR_TAU, w_max=0.4)
+    _, cert = certified_limits(env, lim, PLANAR_TAU, w_max=0.4, speed_levels=(0.25, 0.5, 0.75))
     return env, lim, cert
 
 
@@ -443,21 +443,26 @@ def test_cover_partitions_the_box_and_each_scale_holds(planar_cert):
     states inside it (velocities at +-dq_max and within)."""
     env, _, cert = planar_cert
     lo, hi, s = cert.cover_lo, cert.cover_hi, cert.cover_scale
-    assert lo.shape == hi.shape == (cert.boxes, 3) and s.shape == (cert.boxes,)
+    np.testing.assert_array_equal(cert.cover_speed, [0.25, 0.5, 0.75, 1.0])
+    assert lo.shape == hi.shape == (cert.boxes, 3) and s.shape == (4, cert.boxes)
     assert (lo >= cert.q_min).all() and (hi <= cert.q_max).all()
     np.testing.assert_allclose(np.prod(hi - lo, axis=1).sum(), np.prod(cert.q_max - cert.q_min))
-    assert s.min() >= cert.scale and s.max() > 1.05 * cert.scale
+    assert s.min() >= cert.scale and s[-1].max() > 1.05 * cert.scale
+    assert (np.diff(s, axis=0) <= 0).all()  # slower: never less
+    assert np.median(s[0]) > 1.5 * np.median(s[-1])  # velocity forces shrink as f^2
     m = env.unwrapped.model
     ch = T._Chain(m, None)
     rng = np.random.default_rng(0)
-    for b in rng.choice(cert.boxes, 40, replace=False):
-        q = rng.uniform(lo[b], hi[b], (30, 3))
-        q[0], q[1] = lo[b], hi[b]
-        dq = rng.choice([-1.0, 1.0], (30, 3)) * cert.dq_max
-        dq[::3] = rng.uniform(-cert.dq_max, cert.dq_max, (10, 3))
-        m_s, h_s = T._point_terms(m, ch, q, dq)
-        need = np.einsum("sij,j->si", m_s, s[b] * cert.ddq_ref + cert.w_max) + h_s
-        assert (need <= PLANAR_TAU * (1 + 1e-9)).all(), (b, need.max(axis=0))
+    for k, f in enumerate(cert.cover_speed):
+        v = f * cert.dq_max
+        for b in rng.choice(cert.boxes, 12, replace=False):
+            q = rng.uniform(lo[b], hi[b], (30, 3))
+            q[0], q[1] = lo[b], hi[b]
+            dq = rng.choice([-1.0, 1.0], (30, 3)) * v
+            dq[::3] = rng.uniform(-v, v, (10, 3))
+            m_s, h_s = T._point_terms(m, ch, q, dq)
+            need = np.einsum("sij,j->si", m_s, s[k, b] * cert.ddq_ref + cert.w_max) + h_s
+            assert (need <= PLANAR_TAU * (1 + 1e-9)).all(), (f, b, need.max(axis=0))
 
 
 def test_ddq_max_at_stays_between_the_certificate_and_the_cap(planar_cert):
@@ -475,6 +480,10 @@ def test_ddq_max_at_stays_between_the_certificate_and_the_cap(planar_cert):
     # Monotone in the step: a longer step meets more sub-boxes, never a larger limit.
     longer = cert.ddq_max_at(q, dq, 0.2, lim.ddq_max)
     assert (longer <= a).all()
+    # At rest the velocity forces are small: more than at full speed, same positions.
+    rest = cert.ddq_max_at(q, 0 * dq, 0.01, lim.ddq_max)
+    fast = cert.ddq_max_at(q, np.sign(dq + 1e-9) * lim.dq_max, 0.01, lim.ddq_max)
+    assert (rest >= fast).all() and np.median(rest / fast) > 1.3
     with pytest.raises(ValueError, match=r"ddq_cap >= 0 and finite for joint 'joint2', got -1"):
         cert.ddq_max_at(q[0], dq[0], 0.05, [1.0, -1.0, 1.0])
     with pytest.raises(ValueError, match="dt to be finite and > 0, got 0"):
@@ -533,3 +542,6 @@ def test_reuse_certificate_and_torque_box_errors(planar_cert):
     est = certify_ddq_max(env, tau_max=PLANAR_TAU, dq_max=lim.dq_max, method="sample")
     with pytest.raises(ValueError, match="certified"):
         reuse_certificate(est, lim)
+    assert est.cover_scale.shape == (1, 1)
+    with pytest.raises(ValueError, match=r"speed_levels in \(0, 1\), got \[1.5\]"):
+        certify_ddq_max(env, tau_max=PLANAR_TAU, dq_max=lim.dq_max, speed_levels=(1.5,))
