@@ -51,12 +51,15 @@ def robots() -> dict[str, dict[str, Any]]:
             "limits": None,
             "tau": np.array([6.0, 2.5, 0.6]),
             "note": "tau_max below what its ddq_max needs (8.5, 3.5, 0.8 N m sampled)",
+            "state_cap": 1.0,
         },
         "PandaReach": {
             "id": "SafeJoint/PandaReach-v0",
             "limits": slow,
             "tau": PANDA_TAU,
             "note": "datasheet tau_max; dq_max = 0.1 x datasheet (see the certificate table)",
+            # The state box's cap: its Euler term (h / dt) cap must stay below braking.
+            "state_cap": 0.3,
         },
     }
 
@@ -106,9 +109,11 @@ def rollouts(
     w_shield: np.ndarray,
     steps: int,
     seed: int,
+    state: tuple[Any, Any] | None = None,
 ):
+    """Shielded rollouts; ``state=(certificate, limits)``: the ``torque_box="state"`` shield."""
     rng = np.random.default_rng(seed)
-    totals = {"steps": 0, "saturated": 0, "violating": 0, "episodes": 0}
+    totals = {"steps": 0, "saturated": 0, "violating": 0, "episodes": 0, "beyond": 0}
     peak = 0.0
     episode = 0
     t0 = time.perf_counter()
@@ -122,6 +127,8 @@ def rollouts(
         if certified:
             own = {} if spec["limits"] is None else {"limits": spec["limits"]}
             extra = {"tau_max": tau, **own} if cert_limits is None else {"limits": cert_limits}
+        if state is not None:
+            extra = {"tau_max": state[0], "torque_box": "state", "limits": state[1]}
         sh = JointLimitShield(
             AccelerationDisturbance(base, w, kind, sign=ksign),
             w_max=w_shield,
@@ -130,7 +137,8 @@ def rollouts(
         )
         if certified and cert_limits is None:
             cert_limits = sh.joint_limits
-        env = JointLimitMonitor(sh, spec["limits"] if certified else None)
+        env = JointLimitMonitor(sh, spec["limits"] if certified or state else None)
+        const = None if state is None else sh.joint_limits.ddq_max * (1.0 + 1e-9)
         u = base.unwrapped
         n = u.joint_limits.n
         env.reset(seed=seed + episode)
@@ -144,6 +152,9 @@ def rollouts(
                 sat = info["torque_saturated"]
                 totals["saturated"] += int(sat.any())
                 totals["violating"] += int(limit_excess(info) > LIMIT_TOL)
+                if const is not None:
+                    acc = info["shield_action_applied"] * u.joint_limits.ddq_max
+                    totals["beyond"] += int((np.abs(acc) > const).any())
                 peak = max(peak, float((info["torque_demand_abs_max"] / tau).max()))
                 totals["steps"] += 1
                 if totals["steps"] >= steps:
@@ -164,6 +175,11 @@ def main() -> None:
     )
     ap.add_argument("--robot", action="append", help="PlanarReach and/or PandaReach")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--shields", nargs="+", default=["certified", "uncertified"],
+        choices=["certified", "uncertified", "state"],
+        help="state: torque_box='state' up to state_cap x the limits' ddq_max",
+    )  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     specs = robots()
@@ -224,9 +240,40 @@ def main() -> None:
             "",
         ]
         for certified, n_steps in ((True, args.steps), (False, args.baseline_steps)):
+            if ("certified" if certified else "uncertified") not in args.shields:
+                continue
             tot, peak, t = rollouts(spec, certified, w, budgets[certified], n_steps, args.seed)
-            results.append((name, certified, tot, peak, t))
+            results.append((name, "certified (tau_max=)" if certified else "env ddq_max", tot,
+                            peak, t))  # fmt: skip
             print(name, certified, tot, peak, f"{t:.0f} s", flush=True)
+        if "state" in args.shields:
+            cap = spec["state_cap"] * lim.ddq_max
+            st_lim = JointLimits(lim.q_min, lim.q_max, lim.dq_max, cap, names=lim.names)
+            w_st = w + envs.torque_mode_w_max(0.0, h, dt, cap)
+            t0 = time.perf_counter()
+            _, st_cert = envs.certified_limits(
+                gym.make(spec["id"], dynamics="torque"), st_lim, spec["tau"], w_max=w_st,
+                speed_levels=envs.STATE_SPEED_LEVELS,
+            )  # fmt: skip
+            st_wall = time.perf_counter() - t0
+            sc = st_cert.cover_scale
+            lines += [
+                f'State box (`torque_box="state"`): cap {spec["state_cap"]:g} x ddq_max, '
+                f"w_max {np.round(w_st, 4).tolist()}; certificate {st_wall:.0f} s, constant "
+                f"scale {st_cert.scale:.4f}; sub-box scales (median, min) per speed level "
+                + ", ".join(
+                    f"{f:g} dq_max: {np.median(sc[k]):.3f}, {sc[k].min():.3f}"
+                    for k, f in enumerate(st_cert.cover_speed)
+                )
+                + ".",
+                "",
+            ]
+            tot, peak, t = rollouts(
+                spec, False, w, w_st, args.steps, args.seed, state=(st_cert, st_lim)
+            )
+            frac = tot["beyond"] / max(tot["steps"], 1)
+            results.append((name, f"state box ({frac:.0%} of steps beyond ddq_max)", tot, peak, t))
+            print(name, "state", tot, peak, f"{t:.0f} s", flush=True)
     lines += [
         "## Rollouts",
         "",
@@ -234,8 +281,7 @@ def main() -> None:
         "| steps leaving a limit | peak demand / tau_max | wall |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name, certified, tot, peak, t in results:
-        label = "certified (tau_max=)" if certified else "env ddq_max"
+    for name, label, tot, peak, t in results:
         lines.append(
             f"| {name} | {label} | {tot['steps']:,} | {tot['episodes']:,} | "
             f"{tot['saturated']:,} | {tot['violating']:,} | {peak:.3f} | {t:.0f} s |"

@@ -29,6 +29,7 @@ from safe_joint_env.envs.models import load_spec, panda_urdf, urdf_joint_limits
 from safe_joint_env.envs.reach import ModelError, ReachEnv, torque_mode_w_max
 from safe_joint_env.envs.robots import PandaReachEnv, PlanarReachEnv, SingleJointEnv, panda_limits
 from safe_joint_env.envs.torque import (
+    STATE_SPEED_LEVELS,
     TorqueCertificate,
     TorqueLimitError,
     certified_limits,
@@ -41,6 +42,7 @@ from safe_joint_env._registration import ENV_IDS, register_envs
 
 __all__ = [
     "ENV_IDS",
+    "STATE_SPEED_LEVELS",
     "AccelerationControl",
     "Calibration",
     "ModelError",
