@@ -64,6 +64,17 @@ def extreme_case(draw):
     return lim, dt, bound, w, q, dq
 
 
+def assert_box_exactly_safe(case, lo, hi, uw, eps_q, eps_v):
+    """Both ends and the middle of [lo, hi], disturbances -w, w, uw w: exactly safe."""
+    lim, dt, _, w, q, dq = case
+    for a in (lo, hi, 0.5 * (lo + hi)):
+        for ww in (-w, w, uw * w):
+            pos, vel, ker = exact_step_parts(q, dq, a, ww, dt, lim, w)
+            assert pos <= eps_q, ("position", pos, eps_q)
+            assert vel <= eps_v, ("velocity", vel, eps_v)
+            assert ker <= eps_q, ("kernel", ker, eps_q)
+
+
 def _check(case, uw):
     lim, dt, bound, w, q, dq = case
     b = AccelerationBounds(lim, dt, w, bound=bound)
@@ -76,12 +87,7 @@ def _check(case, uw):
     assert d.viable[0], "a state of the exact kernel is viable"
     assert not d.conflict[0]
     assert -A <= lo <= hi <= A
-    for a in (lo, hi, 0.5 * (lo + hi)):
-        for ww in (-w, w, uw * w):
-            pos, vel, ker = exact_step_parts(q, dq, a, ww, dt, lim, w)
-            assert pos <= eps_q, ("position", pos, eps_q)
-            assert vel <= eps_v, ("velocity", vel, eps_v)
-            assert ker <= eps_q, ("kernel", ker, eps_q)
+    assert_box_exactly_safe(case, lo, hi, uw, eps_q, eps_v)
     delta = 1e-6 * A + 2 * ctol
     # Tightness is the exact sign: an excess below float64's smallest subnormal is real.
     if hi + delta < A:

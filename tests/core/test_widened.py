@@ -13,8 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safe_joint_env import AccelerationBounds, JointLimits, _kernel
-from tests.core.test_extreme import extreme_case
-from tests.oracle import exact_step_parts
+from tests.core.test_extreme import assert_box_exactly_safe, extreme_case
 
 
 def _widened(lim, dt, w, bound, q, dq, factor, action=0.0):
@@ -58,12 +57,7 @@ def _check(case, factor, uw):
     assert lo <= float(base.lower[0]) + ctol and hi >= float(base.upper[0]) - ctol
     eps_q = float(b.position_slack[0])
     eps_v = float(b._kparams[_kernel.P_EPSV][0])
-    for a in (lo, hi, 0.5 * (lo + hi)):
-        for ww in (-w, w, uw * w):
-            pos, vel, ker = exact_step_parts(q, dq, a, ww, dt, lim, w)
-            assert pos <= eps_q, ("position", pos, eps_q)
-            assert vel <= eps_v, ("velocity", vel, eps_v)
-            assert ker <= eps_q, ("kernel", ker, eps_q)
+    assert_box_exactly_safe(case, lo, hi, uw, eps_q, eps_v)
 
 
 @settings(max_examples=100, deadline=None)

@@ -81,6 +81,15 @@ def box_in(lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator, width: floa
     return np.maximum(c - r, lo), np.minimum(c + r, hi)
 
 
+def left_limits(info: dict, lim: JointLimits) -> bool:
+    """The step left a position or velocity limit (the env's per-substep extremes)."""
+    return bool(
+        (info["joint_q_min"] < lim.q_min).any()
+        or (info["joint_q_max"] > lim.q_max).any()
+        or (info["joint_dq_abs_max"] > lim.dq_max).any()
+    )
+
+
 # ---------------------------------------------------------------- soundness
 def check_box(m: mujoco.MjModel, rng: np.random.Generator, width: float, samples: int = 40):
     ch = T._Chain(m, None)
@@ -345,11 +354,7 @@ def test_shield_with_tau_max_never_saturates(agent):
             a = sign
         _, _, term, trunc, info = sh.step(a)
         sat += int(info["torque_saturated"].sum())
-        viol += int(
-            (info["joint_q_min"] < lim.q_min).any()
-            or (info["joint_q_max"] > lim.q_max).any()
-            or (info["joint_dq_abs_max"] > lim.dq_max).any()
-        )
+        viol += left_limits(info, lim)
         if term or trunc:
             sh.reset()
     assert sat == 0 and viol == 0
@@ -515,11 +520,7 @@ def test_state_box_uses_more_torque_and_never_saturates(planar_cert, agent):
         _, _, term, trunc, info = sh.step(a)
         sat += int(info["torque_saturated"].sum())
         wider += int((np.abs(info["shield_acc_applied"]) > cert.ddq_max * (1 + 1e-9)).any())
-        viol += int(
-            (info["joint_q_min"] < lim.q_min).any()
-            or (info["joint_q_max"] > lim.q_max).any()
-            or (info["joint_dq_abs_max"] > lim.dq_max).any()
-        )
+        viol += left_limits(info, lim)
         if term or trunc:
             sh.reset()
     assert sat == 0 and viol == 0
