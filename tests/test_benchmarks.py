@@ -36,9 +36,15 @@ def test_torque_limits_benchmark_runs(tmp_path):
     out = tmp_path / "torque.md"
     subprocess.run(
         [sys.executable, "-m", "benchmarks.torque_limits", "--robot", "PlanarReach",
-         "--steps", "300", "--baseline-steps", "300", "--out", str(out)],
-        check=True, capture_output=True, text=True, timeout=900,
+         "--steps", "300", "--baseline-steps", "300", "--shields", "certified", "uncertified",
+         "state", "--out", str(out)],
+        check=True, capture_output=True, text=True, timeout=1800,
     )  # fmt: skip
     text = out.read_text()
     assert "| PlanarReach | certified (tau_max=) | 300 |" in text
+    assert "| PlanarReach | env ddq_max | 300 |" in text
     assert "Certified scale" in text and "sampled minimum" in text
+    # The state box: no saturation, no violation, commands beyond the constant limits.
+    row = next(r for r in text.splitlines() if r.startswith("| PlanarReach | state box ("))
+    assert row.split(" | ")[4:6] == ["0", "0"], row
+    assert "(0% of steps" not in row
