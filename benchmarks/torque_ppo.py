@@ -13,8 +13,8 @@ robust shield with different limits:
   speeds 0.1 x datasheet, where a constant certificate exists, and the certified
   accelerations, given to the env as its limits: the action range is the certified
   box) against ``uncertified`` (the datasheet limits). (The slow speeds with the
-  datasheet accelerations admit no guarantee at dt 0.05 s: ``dt ddq_max > dq_max``.) Episodes last 400 steps
-  (20 s) instead of 100, so that the slow arms can arrive.
+  datasheet accelerations admit no guarantee at dt 0.05 s: ``dt ddq_max > dq_max``.)
+  Episodes last 400 steps (20 s) instead of 100, so that the slow arms can arrive.
 
 Every shield's ``w_max`` is torque mode's Euler term (``torque_mode_w_max``) for the
 largest acceleration it can command, no injected disturbance. Reports training and
@@ -64,7 +64,10 @@ def _env_kwargs(robot: str, hp: dict[str, Any]) -> dict[str, Any]:
 
 
 def shield_limits(robot: str, hp: dict[str, Any]) -> dict[str, Any]:
-    """Shield name -> (env limits or None, shield limits or None, w_max); and ``_cert``."""
+    """Shield name -> (env limits, shield limits, w_max, more shield kwargs).
+
+    ``None`` limits: the env's own. ``_cert``: (the certificate, its wall time).
+    """
     spec = ROBOTS[robot]
     env = gym.make(spec["id"], **_env_kwargs(robot, hp))
     u = env.unwrapped
@@ -75,7 +78,7 @@ def shield_limits(robot: str, hp: dict[str, Any]) -> dict[str, Any]:
         w_own = envs.torque_mode_w_max(0.0, h, dt, lim.ddq_max)
         t0 = time.perf_counter()
         cert_lim, cert = envs.certified_limits(
-            env, lim, spec["tau"], w_max=w_own, speed_levels=(0.25, 0.5, 0.75)
+            env, lim, spec["tau"], w_max=w_own, speed_levels=envs.STATE_SPEED_LEVELS
         )
         wall = time.perf_counter() - t0
         out["certified"] = (

@@ -58,6 +58,9 @@ METHODS: tuple[str, ...] = ("interval", "sample")
 #: a dot product of up to 4 terms (gamma_4 = 4.4e-16) with a wide margin.
 _REL = 4e-15
 _TINY = 1e-300
+#: Certified scales are taken one part in 1e12 below the computed ones: the callers'
+#: products (scale x ddq_ref, then the torque bound) then stay below tau_max.
+_SHRINK = 1.0 - 1e-12
 
 
 class TorqueCertificate(NamedTuple):
@@ -151,6 +154,14 @@ class TorqueCertificate(NamedTuple):
             raise ValueError(
                 f"Expected ddq_cap >= 0 and finite for joint {self.joints[j]!r}, got {cap[j]}"
             )
+        return self._limits_at(qa, va, float(dt), cap)
+
+    def _limits_at(self, qa: NDArray, va: NDArray, dt: float, cap: NDArray) -> NDArray:
+        """`ddq_max_at` for validated float64 arguments (a shield's per-step call).
+
+        A non-finite state gets finite limits (the constant ones where the range is not
+        known): the box's own state check then reports it.
+        """
         acc = np.maximum(cap, self.ddq_max) + self.w_max
         reach = 0.5 * acc * dt * dt
         lo = qa - np.maximum(-va, 0.0) * dt - reach
@@ -744,9 +755,7 @@ def _branch_and_bound(
     while True:
         worst = float(s.min())
         if worst >= target * (1.0 - rtol) or lo.shape[0] >= max_boxes or not weight.any():
-            # One part in 1e12 off: the caller's products then stay below tau_max.
-            shrink = 1.0 - 1e-12
-            return worst * shrink, mb, hb, lo.shape[0], lo, hi, s * shrink
+            return worst * _SHRINK, mb, hb, lo.shape[0], lo, hi, s * _SHRINK
         k = max(1, min(256, lo.shape[0] // 2 + 1, max_boxes - lo.shape[0]))
         idx = np.argsort(s)[:k]
         pl, ph = lo[idx], hi[idx]
@@ -798,7 +807,7 @@ def _speed_scales(
         for a in range(0, lo.shape[0], chunk):
             mb, hb = _rnea_bounds(ch, lo[a : a + chunk], hi[a : a + chunk], speeds[k] * dq_max)
             s, _ = _scale_of(mb, hb, tau, ref, w)
-            out[k, a : a + chunk] = np.maximum(s * (1.0 - 1e-12), out[k + 1, a : a + chunk])
+            out[k, a : a + chunk] = np.maximum(s * _SHRINK, out[k + 1, a : a + chunk])
     return out
 
 
@@ -1155,21 +1164,32 @@ def certified_limits(
     """
     if not isinstance(limits, JointLimits):
         raise TypeError(f"Expected limits to be a JointLimits, got {type(limits).__name__}")
-    fin = np.isfinite
+    q_lo, q_hi = _position_box(limits)
     cert = certify_ddq_max(
         model_or_env,
         tau_max=tau_max,
         dq_max=limits.dq_max,
-        q_min=np.where(fin(limits.q_min), limits.q_min, -np.pi),
-        q_max=np.where(fin(limits.q_max), limits.q_max, np.pi),
+        q_min=q_lo,
+        q_max=q_hi,
         w_max=w_max,
         ddq_ref=limits.ddq_max,
         joints=limits.names if limits.names else kwargs.pop("joints", None),
         **kwargs,
     )
+    return _lowered(limits, cert), cert
+
+
+def _position_box(limits: JointLimits) -> tuple[NDArray, NDArray]:
+    """The position box a certificate of ``limits`` covers: unlimited joints [-pi, pi]."""
+    fin = np.isfinite
+    q_lo = np.where(fin(limits.q_min), limits.q_min, -np.pi)
+    return q_lo, np.where(fin(limits.q_max), limits.q_max, np.pi)
+
+
+def _lowered(limits: JointLimits, cert: TorqueCertificate) -> JointLimits:
+    """``limits`` with ``ddq_max`` lowered to the certificate's (never raised)."""
     ddq = np.minimum(limits.ddq_max, cert.ddq_max)
-    out = JointLimits(limits.q_min, limits.q_max, limits.dq_max, ddq, names=limits.names)
-    return out, cert
+    return JointLimits(limits.q_min, limits.q_max, limits.dq_max, ddq, names=limits.names)
 
 
 def reuse_certificate(
@@ -1197,9 +1217,7 @@ def reuse_certificate(
     if cert.ddq_max.size != n:
         raise ValueError(f"Expected a certificate of {n} joints, got {cert.ddq_max.size}")
     w = _vec(w_max, n, "w_max")
-    fin = np.isfinite
-    q_lo = np.where(fin(limits.q_min), limits.q_min, -np.pi)
-    q_hi = np.where(fin(limits.q_max), limits.q_max, np.pi)
+    q_lo, q_hi = _position_box(limits)
     for what, bad, have, want in (
         ("q_min", q_lo < cert.q_min, q_lo, cert.q_min),
         ("q_max", q_hi > cert.q_max, q_hi, cert.q_max),
@@ -1212,5 +1230,4 @@ def reuse_certificate(
                 f"The certificate does not cover {what}={have[j]} of joint {cert.joints[j]!r} "
                 f"(it certifies {want[j]})"
             )
-    ddq = np.minimum(limits.ddq_max, cert.ddq_max)
-    return JointLimits(limits.q_min, limits.q_max, limits.dq_max, ddq, names=limits.names)
+    return _lowered(limits, cert)

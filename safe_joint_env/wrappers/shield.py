@@ -433,7 +433,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         # a custom map gets a copy: the agent's array may be ``a`` itself
         acc = self._map.to_acc(a.copy()) if self._custom_map else a
         if self._state_box:
-            clip = self.torque_certificate.ddq_max_at(q, dq, self.dt, self._torque_cap)
+            # validated once: the env's limits, dt; a non-finite state is the box's to report
+            clip = self.torque_certificate._limits_at(q, dq, self.dt, self._torque_cap)
             r = self._projector.step_widened(q, dq, acc, clip)
         else:
             r = self._projector.step(q, dq, acc)  # a non-finite state raises its StateError

@@ -16,31 +16,31 @@ from safe_joint_env import AccelerationBounds, JointLimits, _kernel
 from tests.core.test_extreme import assert_box_exactly_safe, extreme_case
 
 
-def _widened(lim, dt, w, bound, q, dq, factor, action=0.0):
+def _widened(lim, dt, w, bound, q, dq, factor):
     b = AccelerationBounds(lim, dt, w, bound=bound)
     p = b.projector()
     clip = np.array([float(lim.ddq_max[0]) * factor])
-    p.step_widened(np.array([q]), np.array([dq]), np.array([action]), clip)
+    p.step_widened(np.array([q]), np.array([dq]), np.zeros(1), clip)
     return b, p, float(clip[0])
 
 
+#: An extreme case, the clip as a multiple of ddq_max, a disturbance share.
+WIDENED_CASES = {
+    "case": extreme_case(),
+    "factor": st.sampled_from([1.0, 1.0 + 2.0**-40, 2.0, 1e3]) | st.floats(1.0, 50.0),
+    "uw": st.floats(-1.0, 1.0),
+}
+
+
 @settings(max_examples=300, deadline=None)
-@given(
-    case=extreme_case(),
-    factor=st.sampled_from([1.0, 1.0 + 2.0**-40, 2.0, 1e3]) | st.floats(1.0, 50.0),
-    uw=st.floats(-1.0, 1.0),
-)
+@given(**WIDENED_CASES)
 def test_widened_box_is_exactly_safe_and_contains_the_box(case, factor, uw):
     _check(case, factor, uw)
 
 
 @pytest.mark.slow
 @settings(max_examples=3000, deadline=None)
-@given(
-    case=extreme_case(),
-    factor=st.sampled_from([1.0, 1.0 + 2.0**-40, 2.0, 1e3]) | st.floats(1.0, 50.0),
-    uw=st.floats(-1.0, 1.0),
-)
+@given(**WIDENED_CASES)
 def test_widened_box_is_exactly_safe_many(case, factor, uw):
     _check(case, factor, uw)
 
@@ -67,10 +67,10 @@ def test_clip_equal_to_ddq_max_is_step(case, action):
     lim, dt, bound, w, q, dq = case
     b = AccelerationBounds(lim, dt, w, bound=bound)
     p = b.projector(scale=True)
-    s, a = (np.array([x]) for x in (q, dq)), np.array([action])
-    r1 = p.step(*s, a)
+    qa, dqa, a = np.array([q]), np.array([dq]), np.array([action])
+    r1 = p.step(qa, dqa, a)
     o1 = p.last_all()
-    r2 = p.step_widened(np.array([q]), np.array([dq]), a, lim.ddq_max.copy())
+    r2 = p.step_widened(qa, dqa, a, lim.ddq_max.copy())
     o2 = p.last_all()
     assert r1.action.tobytes() == r2.action.tobytes()
     assert o1.lower.tobytes() == o2.lower.tobytes() and o1.upper.tobytes() == o2.upper.tobytes()

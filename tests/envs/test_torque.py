@@ -25,6 +25,7 @@ from safe_joint_env.envs.torque import (
 )
 
 from safe_joint_env import JointLimits, JointLimitShield
+from safe_joint_env.errors import StateError
 
 G = 9.81
 
@@ -525,6 +526,18 @@ def test_state_box_uses_more_torque_and_never_saturates(planar_cert, agent):
             sh.reset()
     assert sat == 0 and viol == 0
     assert wider > 0
+
+
+def test_state_box_reports_a_non_finite_state_like_the_constant_box(planar_cert):
+    """A NaN joint state raises the box's StateError naming the joint, in both modes."""
+    _, _, cert = planar_cert
+    for box in ("constant", "state"):
+        env = gym.make("SafeJoint/PlanarReach-v0", dynamics="torque", tau_max=PLANAR_TAU)
+        sh = JointLimitShield(env, w_max=0.4, tau_max=cert, torque_box=box)
+        sh.reset(seed=0)
+        env.unwrapped.data.qpos[1] = np.nan
+        with pytest.raises(StateError, match="joint2"):
+            sh.step(np.zeros(3))
 
 
 def test_reuse_certificate_and_torque_box_errors(planar_cert):
