@@ -597,8 +597,30 @@ def _rnea_bounds(
     return np.minimum(m_abs * up, m_geo), np.minimum(h * up, h_geo)
 
 
+class _Geometric(NamedTuple):
+    """The configuration-free bounds by term, each (n,) except ``m`` (n, n).
+
+    ``|h| <= grav + min(vel, chris) + rest``: ``grav`` bounds the gravity torque (the
+    bias at rest), ``vel`` and ``chris`` two forms of the velocity products (the bias
+    without gravity, damping and friction), ``rest`` the damping at full speed and the
+    friction loss. Slide joints or springs make every entry infinite.
+    """
+
+    m: NDArray
+    grav: NDArray
+    vel: NDArray
+    chris: NDArray
+    rest: NDArray
+
+
 def _geometric_bounds(ch: _Chain, dq_max: NDArray) -> tuple[NDArray, NDArray]:
-    """Bounds of ``|M_ik|`` (n, n) and ``|h_i|`` (n,) valid at every configuration.
+    """Bounds of ``|M_ik|`` (n, n) and ``|h_i|`` (n,) valid at every configuration."""
+    g = _geometric_terms(ch, dq_max)
+    return g.m, g.grav + np.minimum(g.vel, g.chris) + g.rest
+
+
+def _geometric_terms(ch: _Chain, dq_max: NDArray) -> _Geometric:
+    """The terms of :func:`_geometric_bounds` (each one a bound by itself).
 
     From the triangle inequality on the chain, not from the joint box: ``rho_bi``, the
     largest distance of body b's centre of mass from joint i's axis, is at most the
@@ -613,9 +635,10 @@ def _geometric_bounds(ch: _Chain, dq_max: NDArray) -> tuple[NDArray, NDArray]:
     seven joints tractable). Hinge chains only: infinite bounds with a slide joint.
     """
     n, nb = len(ch.names), ch.nb
-    inf = (np.full((n, n), np.inf), np.full(n, np.inf))
-    if (ch.kind == 2).any():
-        return inf
+    inf = np.full(n, np.inf)
+    infinite = _Geometric(np.full((n, n), np.inf), inf, inf, inf, inf)
+    if (ch.kind == 2).any() or (ch.stiffness != 0.0).any():
+        return infinite  # a spring's force depends on the box
     act = {int(k): i for i, k in enumerate(ch.dof)}  # dof -> action index
     path: list[list[int]] = []  # bodies from the root to b (inclusive)
     for b in range(nb):
@@ -687,16 +710,14 @@ def _geometric_bounds(ch: _Chain, dq_max: NDArray) -> tuple[NDArray, NDArray]:
                     d_j = rho[k] if depth[k] > depth[j] else rho[j]
                     dm[i, j, k] += ch.mass[b] * (d_i * rho[j] + rho[i] * d_j) + 2.0 * big_j[b]
     # |c_i| <= sum_jk |C_ijk| v_j v_k, C_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2.
-    chris = 0.5 * (dm + np.swapaxes(dm, 1, 2) + np.transpose(dm, (1, 2, 0)))
+    # transpose (2, 0, 1) puts dm[j, k, i] (the bound of dM_jk/dq_i) at [i, j, k].
+    chris = 0.5 * (dm + np.swapaxes(dm, 1, 2) + np.transpose(dm, (2, 0, 1)))
     h_chris = np.einsum("ijk,j,k->i", chris, dq_max, dq_max)
-    h_bound = h_grav + np.minimum(h_vel, h_chris)
     diag = ch.armature + ch.implicit * ch.damping
     m_bound = m_bound + diag * np.eye(n)
-    h_bound = h_bound + ch.damping * dq_max + ch.frictionloss
-    if (ch.stiffness != 0.0).any():
-        return inf  # a spring's force depends on the box
+    rest = ch.damping * dq_max + ch.frictionloss
     up = 1.0 + 1e-12  # the rounding of these few sums
-    return m_bound * up, h_bound * up
+    return _Geometric(m_bound * up, h_grav * up, h_vel * up, h_chris * up, rest * up)
 
 
 # -------------------------------------------------------------- the search

@@ -13,7 +13,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from safe_joint_env.envs import torque as T
 from safe_joint_env.envs.torque import (
@@ -122,8 +122,71 @@ def test_bounds_hold_at_every_sampled_state_of_random_chains(seed, n, slide, wid
     check_box(m, rng, width)
 
 
+def bias_at(m: mujoco.MjModel, ch: T._Chain, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """MuJoCo's ``qfrc_bias`` (S, n) at the states (gravity and velocity products)."""
+    d = mujoco.MjData(m)
+    qadr = [int(m.jnt_qposadr[int(m.dof_jntid[k])]) for k in ch.dof]
+    out = np.empty(q.shape)
+    for k in range(len(q)):
+        d.qpos[qadr], d.qvel[ch.dof] = q[k], dq[k]
+        mujoco.mj_forward(m, d)
+        out[k] = d.qfrc_bias[ch.dof]
+    return out
+
+
+def worst_states(f, lo, hi, v, rng, samples=300, keep=4, iters=48):
+    """The largest ``|f(q, dq)_i|`` (n,) found per joint over ``lo <= q <= hi``, ``|dq| <= v``.
+
+    Random states (velocity components at -v, 0, v or inside), then a hill climb from
+    the best few per joint with shrinking steps: an adversary, not a sample mean.
+    """
+    n = len(v)
+    q = rng.uniform(lo, hi, (samples, n))
+    pick = rng.integers(0, 4, (samples, n))
+    dq = np.choose(pick, [-v + 0 * q, 0 * q, v + 0 * q, rng.uniform(-v, v, (samples, n))])
+    val = np.abs(f(q, dq))
+    best = val.max(axis=0)
+    for i in range(n):
+        top = np.argsort(val[:, i])[-keep:]
+        qi, dqi, fi = q[top], dq[top], val[top, i]
+        for t in range(iters):
+            step = 0.3 * 0.5 ** (t // 8)
+            q2 = np.clip(qi + step * (hi - lo) * rng.normal(size=qi.shape), lo, hi)
+            dq2 = np.clip(dqi + step * v * rng.normal(size=qi.shape), -v, v)
+            f2 = np.abs(f(q2, dq2))[:, i]
+            up = f2 > fi
+            qi[up], dqi[up], fi[up] = q2[up], dq2[up], f2[up]
+        best[i] = max(best[i], fi.max())
+    return best
+
+
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31), n=st.integers(1, 5))
+@example(seed=67837671, n=2)  # the Christoffel bound once read dM_ki/dq_j for dM_jk/dq_i
+def test_each_geometric_term_bounds_its_part_at_the_worst_states(seed, n):
+    """Gravity at rest, and each velocity form by itself without gravity, searched."""
+    rng = np.random.default_rng(seed)
+    xml = chain_xml(rng, n, slide=False)
+    m = mujoco.MjModel.from_xml_string(xml)
+    ch = T._Chain(m, None)
+    v = rng.uniform(0.1, 3.0, n)
+    v[rng.random(n) < 0.3] *= 0.05  # unequal speeds: one fast joint drives the others
+    geo = T._geometric_terms(ch, v)
+    lo, hi = np.full(n, -np.pi), np.full(n, np.pi)
+    tol = 1e-9
+    grav = worst_states(lambda q, dq: bias_at(m, ch, q, 0 * dq), lo, hi, v, rng)
+    assert (grav <= geo.grav * (1 + tol) + tol).all(), (grav, geo.grav)
+    m.opt.gravity[:] = 0.0
+    vel = worst_states(lambda q, dq: bias_at(m, ch, q, dq), lo, hi, v, rng)
+    assert (vel <= geo.vel * (1 + tol) + tol).all(), (vel, geo.vel)
+    assert (vel <= geo.chris * (1 + tol) + tol).all(), (vel, geo.chris)
+    m_s, _ = T._point_terms(m, ch, rng.uniform(lo, hi, (60, n)), np.zeros((60, n)))
+    assert (m_s <= geo.m * (1 + tol) + tol).all()
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 5))
+@example(seed=67837671, n=2)
 def test_geometric_bounds_hold_over_the_whole_range(seed, n):
     """The configuration-free bounds: every sampled state of a random hinge chain."""
     rng = np.random.default_rng(seed)
@@ -136,6 +199,27 @@ def test_geometric_bounds_hold_over_the_whole_range(seed, n):
     m_s, h_s = T._point_terms(m, ch, q, dq)
     assert (m_s <= m_g * (1 + 1e-9) + 1e-12).all()
     assert (h_s <= h_g * (1 + 1e-9) + 1e-12).all()
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31),
+    n=st.integers(1, 4),
+    slide=st.booleans(),
+    width=st.sampled_from([0.01, 0.1, 0.5, 1.0]),
+)
+def test_box_bounds_hold_at_the_worst_states(seed, n, slide, width):
+    """The interval/affine bounds alone (no geometric minimum) against a searched state."""
+    rng = np.random.default_rng(seed)
+    m = mujoco.MjModel.from_xml_string(chain_xml(rng, n, slide))
+    ch = T._Chain(m, None)
+    jr = m.jnt_range[[int(m.dof_jntid[k]) for k in ch.dof]]
+    lo, hi = box_in(jr[:, 0], jr[:, 1], rng, width)
+    v = rng.uniform(0.1, 3.0, n)
+    v[rng.random(n) < 0.3] *= 0.05
+    _, h_b = T._rnea_bounds(ch, lo[None], hi[None], v, geometric=False)
+    h = worst_states(lambda q, dq: T._point_terms(m, ch, q, dq)[1], lo, hi, v, rng)
+    assert (h <= h_b[0] * (1 + 1e-9) + 1e-9).all(), (h, h_b[0])
 
 
 def test_geometric_bounds_of_the_panda():
