@@ -3,7 +3,9 @@
 In one run, on the device given (default: CUDA when available, else CPU):
 
 (a) median time of one call for 4096 x 7 and 65536 x 7 Panda states: torch float32
-    (certified, and uncertified for reference) and float64, eager and
+    (certified: compiled graphs screen in float32 and evaluate the rest in float64,
+    next to the float64 evaluation of every state; and uncertified for reference) and
+    float64, eager and
     ``torch.compile(fullgraph=True)``, next to the numba batch
     (``safe_joint_env.AccelerationBounds`` with ``out=``, float64, on the CPU), with
     the ratios torch / numba;
@@ -28,7 +30,7 @@ import torch
 from benchmarks.bench_core import PANDA, emit, git_state, machine
 from safe_joint_env import AccelerationBounds as NpBounds
 from safe_joint_env import JointLimits, max_disturbance
-from safe_joint_env.torch import AccelerationBounds
+from safe_joint_env.torch import AccelerationBounds, _screen
 
 DT = 0.05
 SIZES = (4096, 65536)
@@ -76,17 +78,24 @@ def extreme_limits(rng: np.random.Generator, n: int = 7) -> tuple[JointLimits, f
     return JointLimits(center - r / 2, center + r / 2, dq_max, ddq), dt
 
 
-def median_ms(fn: Callable[[], object], sync: Callable[[], None], reps: int, warm: int) -> float:
-    for _ in range(warm):
-        fn()
+def interleaved_ms(
+    fns: dict[str, Callable[[], object]], sync: Callable[[], None], reps: int, warm: int
+) -> dict[str, float]:
+    """Median ms of each callable, measured in interleaved rounds (drifts hit all alike)."""
+    for fn in fns.values():
+        for _ in range(warm):
+            fn()
     sync()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        sync()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    rounds = 5
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            for _ in range(max(1, reps // rounds)):
+                t0 = time.perf_counter()
+                fn()
+                sync()
+                times[k].append(time.perf_counter() - t0)
+    return {k: 1e3 * float(np.median(v)) for k, v in times.items()}
 
 
 def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
@@ -94,58 +103,84 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
     w = max_disturbance(PANDA, DT)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     lines = [
-        "| states | backend | dtype | mode | median ms | ns / joint state | ratio to numba |",
-        "|---|---|---|---|---|---|---|",
+        "| states | backend | dtype | mode | median ms | ns / joint state | ratio to numba "
+        "| ratio to uncertified float32 compiled |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    configs = [
+        (torch.float32, True, "float32 certified"),
+        (torch.float32, "float64", "float32 certified, float64 evaluation"),
+        (torch.float32, False, "float32 uncertified"),
+        (torch.float64, False, "float64"),
     ]
     for m in SIZES:
+        torch._dynamo.reset()  # one compiled __call__ per configuration: within dynamo's limit
         q, dq = viable_states(rng, PANDA, w, m)
         ref = NpBounds(PANDA, DT, w)
         lo, hi = np.empty_like(q), np.empty_like(q)
-        t_nb = median_ms(
-            lambda ref=ref, q=q, dq=dq, lo=lo, hi=hi: ref(q, dq, out=(lo, hi)),
-            lambda: None,
-            reps,
-            20,
-        )
-        per = 1e6 / (m * 7)
-        lines.append(
-            f"| {m} x 7 | numba (CPU) | float64 | out= | {t_nb:.3f} | {t_nb * per:.1f} | 1.00 |"
-        )
-        configs = [
-            (torch.float32, True, "float32 certified"),
-            (torch.float32, False, "float32 uncertified"),
-            (torch.float64, False, "float64"),
-        ]
+        fns: dict[str, Callable[[], object]] = {
+            "numba": lambda ref=ref, q=q, dq=dq, lo=lo, hi=hi: ref(q, dq, out=(lo, hi))
+        }
+        rows: dict[str, tuple[str, str]] = {"numba": ("numba (CPU) | float64", "out=")}
+        failed = []
         for dtype, cert, label in configs:
-            b = AccelerationBounds(PANDA, DT, w, device=device, dtype=dtype, certify=cert)
+            b = AccelerationBounds(PANDA, DT, w, device=device, dtype=dtype, certify=bool(cert))
+            if cert == "float64":  # the design option without the float32 screen
+                b._screen = None
             tq = torch.as_tensor(q, dtype=dtype, device=device)
             tdq = torch.as_tensor(dq, dtype=dtype, device=device)
             modes: list[tuple[str, Callable]] = [("eager", b)]
             if compile_:
                 modes.append(("compiled", torch.compile(b.__call__, fullgraph=True, dynamic=False)))
             for mode, fn in modes:
+                key = f"{label} {mode}"
+                call = lambda fn=fn, tq=tq, tdq=tdq: fn(tq, tdq)  # noqa: E731
                 try:
-                    t = median_ms(lambda fn=fn, tq=tq, tdq=tdq: fn(tq, tdq), sync, reps, 20)
+                    call()  # compiles
                 except Exception as exc:  # report, do not hide
-                    lines.append(
-                        f"| {m} x 7 | torch ({device.type}) | {label} | {mode} | failed: {type(exc).__name__} | | |"
+                    failed.append(
+                        f"| {m} x 7 | torch ({device.type}) | {label} | {mode} | "
+                        f"failed: {type(exc).__name__} | | | |"
                     )
                     continue
-                lines.append(
-                    f"| {m} x 7 | torch ({device.type}) | {label} | {mode} | {t:.3f} | "
-                    f"{t * per:.1f} | {t / t_nb:.2f} |"
-                )
+                fns[key] = call
+                rows[key] = (f"torch ({device.type}) | {label}", mode)
+        t = interleaved_ms(fns, sync, reps, 20)
+        base = t.get("float32 uncertified compiled")
+        per = 1e6 / (m * 7)
+        for key, ms in t.items():
+            what, mode = rows[key]
+            vs = f"{ms / base:.2f}" if base else ""
+            lines.append(
+                f"| {m} x 7 | {what} | {mode} | {ms:.3f} | {ms * per:.1f} | "
+                f"{ms / t['numba']:.2f} | {vs} |"
+            )
+        lines += failed
     return lines
 
 
-def tightening_rows(name: str, lim: JointLimits, dt: float, q: np.ndarray, dq: np.ndarray):
+def tightening_rows(
+    name: str, lim: JointLimits, dt: float, q: np.ndarray, dq: np.ndarray
+) -> list[str]:
+    return [_tightening_row(name, lim, dt, q, dq, screen) for screen in (False, True)]
+
+
+def _tightening_row(
+    name: str, lim: JointLimits, dt: float, q: np.ndarray, dq: np.ndarray, screen: bool
+) -> str:
     w = np.maximum(max_disturbance(lim, dt), 0.0)
     b32 = AccelerationBounds(lim, dt, w)
+    screened = ""
+    if screen:  # the compiled graphs' float32 screen, evaluated eagerly, all leftovers gathered
+        b32._screen_always, b32._fallback_share = True, 1.0
     b64 = AccelerationBounds(lim, dt, w, dtype=torch.float64, certify=True)
     plain = AccelerationBounds(lim, dt, w, dtype=torch.float64)
     q32 = torch.as_tensor(q, dtype=torch.float32)
     dq32 = torch.as_tensor(dq, dtype=torch.float32)
     d32 = b32.detail(q32, dq32)
+    if screen:
+        ok = _screen.screened_box(q32.t().contiguous(), dq32.t().contiguous(), b32._screen)[2]
+        screened = ok.t().numpy()
     d64 = b64.detail(q32.double(), dq32.double())
     ex_lo, ex_hi = (x.numpy() for x in plain(q32.double(), dq32.double()))
     lo, hi = d32.lower.double().numpy(), d32.upper.double().numpy()
@@ -159,8 +194,10 @@ def tightening_rows(name: str, lim: JointLimits, dt: float, q: np.ndarray, dq: n
     inner_ok = d64.certified.numpy()
     outside = non & inner_ok & ((lo < d64.lower.numpy()) | (lo > d64.upper.numpy()))
     bad = viable & cert & inner_ok & ((lo < d64.lower.numpy()) | (hi > d64.upper.numpy()))
+    share = f"{(screened & viable).sum() / max(viable.sum(), 1):.2%}" if screen else "-"
     return (
-        f"| {name} | {int(viable.sum())} | {np.median(loss):.2e} | {np.quantile(loss, 0.99):.2e} | "
+        f"| {name} | {'screen' if screen else 'float64'} | {int(viable.sum())} | {share} | "
+        f"{np.median(loss):.2e} | {np.quantile(loss, 0.99):.2e} | "
         f"{loss.max():.2e} | {np.median(loss_ddq):.2e} | {non.mean() / max(viable.mean(), 1e-300):.2%} | "
         f"{int(outside.sum())} | {int(bad.sum())} |"
     )
@@ -169,23 +206,23 @@ def tightening_rows(name: str, lim: JointLimits, dt: float, q: np.ndarray, dq: n
 def tightening(m: int) -> list[str]:
     rng = np.random.default_rng(1)
     lines = [
-        "| limits, states | viable joint states | loss median | loss p99 | loss max | "
-        "loss median (x 2 ddq_max) | non-certified | non-certified outside exact box | "
+        "| limits, states | evaluation | viable joint states | screened | loss median | loss p99 | "
+        "loss max | loss median (x 2 ddq_max) | non-certified | non-certified outside exact box | "
         "certified boxes outside exact box |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     w = max_disturbance(PANDA, DT)
-    lines.append(
+    lines.extend(
         tightening_rows(
             "Panda dt=0.05, uniform in kernel", PANDA, DT, *viable_states(rng, PANDA, w, m)
         )
     )
-    lines.append(
+    lines.extend(
         tightening_rows("Panda dt=0.05, on the edges", PANDA, DT, *edge_states(rng, PANDA, w, m))
     )
     for dt in (0.001, 0.1):
         w = max_disturbance(PANDA, dt)
-        lines.append(
+        lines.extend(
             tightening_rows(
                 f"Panda dt={dt}, uniform in kernel", PANDA, dt, *viable_states(rng, PANDA, w, m)
             )
@@ -193,12 +230,12 @@ def tightening(m: int) -> list[str]:
     for i in range(3):
         lim, dt = extreme_limits(rng)
         w = np.maximum(max_disturbance(lim, dt), 0.0)
-        lines.append(
+        lines.extend(
             tightening_rows(
                 f"extreme set {i} (dt={dt:.2g}), uniform", lim, dt, *viable_states(rng, lim, w, m)
             )
         )
-        lines.append(
+        lines.extend(
             tightening_rows(
                 f"extreme set {i} (dt={dt:.2g}), edges", lim, dt, *edge_states(rng, lim, w, m)
             )
@@ -231,7 +268,7 @@ def main() -> None:
         f"{numba_threads()} (its batch kernel is threaded from 65536 joint states); "
         f"commit {args.commit or git_state()}",
         f"- Panda limits, dt = {DT} s, w_max = max_disturbance; medians of {args.reps} calls "
-        "after warm-up (CUDA: synchronised)",
+        "after warm-up, in 5 interleaved rounds (CUDA: synchronised)",
         "",
         "## (a) Time per call",
         "",
@@ -244,7 +281,9 @@ def main() -> None:
         "loss = 1 - width(float32 box) / width(exact box), over viable joint states with a "
         "certified box of positive width. Exact box: float64 numpy-path formula; checks "
         "against the float64 box moved inward by the same margin (``certify=True``). "
-        "Non-certified: share of viable joint states whose box is the braking end.",
+        "Non-certified: share of viable joint states whose box is the braking end. Evaluation: "
+        "float64 (eager's path), or the float32 screen (compiled graphs' path; screened: the "
+        "share of viable joint states it certifies itself, the rest evaluated in float64).",
         "",
     ]
     out += tightening(args.states)

@@ -17,6 +17,7 @@ from safe_joint_env import _formulas
 from safe_joint_env import bounds as _np_bounds
 from safe_joint_env.errors import Float32LimitWarning, SafeJointError, StateError
 from safe_joint_env.limits import JointLimits
+from safe_joint_env.torch import _screen
 from safe_joint_env.torch._ops import TORCH
 
 __all__ = ["AccelerationBounds", "Box", "BoxDetail", "instantiate"]
@@ -70,6 +71,29 @@ def _joint_box(ns: Any, q: Any, dq: Any, p: list[Any], dt: float, inv_dt: float,
         return lo, hi, up_ok & down_ok
     lo, hi, _, _, viable, _ = ns.viability_box(q, dq, *p, dt, inv_dt, False)
     return lo, hi, viable
+
+
+class _Cols64(NamedTuple):
+    """The float64 evaluation's parameters: kernel rows, float32 ``+-ddq_max``, limit scale.
+
+    Columns ``(n, 1)`` against joint-major states ``(n, batch)``, or ``(k,)`` gathered
+    per state (the screen's leftover states, flattened).
+    """
+
+    rows: list[torch.Tensor]
+    a_out: torch.Tensor
+    q_scale: torch.Tensor
+
+    def at(self, joint: torch.Tensor) -> _Cols64:
+        """The parameters of flattened states of the given joints ``(k,)``."""
+        return _Cols64(
+            [r[:, 0][joint] for r in self.rows], self.a_out[:, 0][joint], self.q_scale[:, 0][joint]
+        )
+
+
+#: Share of a batch's joint states the float32 screen may leave to the float64
+#: evaluation within its fixed-size gather; more take the whole batch in float64.
+FALLBACK_SHARE = 1.0 / 32.0
 
 
 class Box(NamedTuple):
@@ -346,20 +370,23 @@ class AccelerationBounds:
                 Float32LimitWarning,
                 stacklevel=2,
             )
+        self._screen: _screen.ScreenParams | None = None
+        self._fallback_share = FALLBACK_SHARE
+        self._screen_always = False  # tests: the screen in eager mode too
         if self._certify:
             dev, f64 = self._device, torch.float64
-            self._rows64 = [torch.as_tensor(r, dtype=f64, device=dev)[:, None] for r in p64]
             # The inward margin of the float64 box: ctol (crossings of the raw sides
             # and the kernel's slack, Guarantee 4 of docs/guarantees.md) plus the
             # rounding of the step terms of states far from the origin.
-            self._ctol = self._rows64[f.P_CTOL]
             self._k_q = 2.0 * f.KERNEL_SLACK / (self._dt * self._dt)
             self._k_dq = 2.0 * f.KERNEL_SLACK / self._dt
-            self._a64 = self._rows64[f.P_DDQMAX]
-            self._a_out = torch.as_tensor(a_out, dtype=f64, device=dev)[:, None]
-            self._q_scale = torch.as_tensor(_limit_scale(ref.limits), dtype=f64, device=dev)[
-                :, None
-            ]
+            self._cols = _Cols64(
+                [torch.as_tensor(r, dtype=f64, device=dev)[:, None] for r in p64],
+                torch.as_tensor(a_out, dtype=f64, device=dev)[:, None],
+                torch.as_tensor(_limit_scale(ref.limits), dtype=f64, device=dev)[:, None],
+            )
+            if dtype == torch.float32 and not self._naive:
+                self._screen = _screen.screen_params(p64, self._dt, self._inv_dt, a_out, dev)
 
     # ---------------------------------------------------------------- properties
     @property
@@ -502,15 +529,19 @@ class AccelerationBounds:
                 )
 
     # --------------------------------------------------------------- evaluation
-    def _evaluate(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:
-        """The box of states (..., n): evaluated joint-major, (n, batch), then laid back."""
+    def _evaluate(self, q: torch.Tensor, dq: torch.Tensor, flags: bool = True) -> BoxDetail:
+        """The box of states (..., n): evaluated joint-major, (n, batch), then laid back.
+
+        ``flags=False`` leaves ``viable`` and ``certified`` out (None): the compiled
+        screen then carries two outputs instead of four.
+        """
         shape, n = q.shape, self._n
         d = self._evaluate_cols(
-            q.reshape(-1, n).t().contiguous(), dq.reshape(-1, n).t().contiguous()
+            q.reshape(-1, n).t().contiguous(), dq.reshape(-1, n).t().contiguous(), flags
         )
-        return BoxDetail(*(x.t().reshape(shape) for x in d))
+        return BoxDetail(*(None if x is None else x.t().reshape(shape) for x in d))
 
-    def _evaluate_cols(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:
+    def _evaluate_cols(self, q: torch.Tensor, dq: torch.Tensor, flags: bool = True) -> BoxDetail:
         """`_evaluate` on joint-major states (n, batch) against the (n, 1) parameter columns."""
         if not self._certify:
             qv, dqv = q.to(self._dtype), dq.to(self._dtype)
@@ -518,14 +549,61 @@ class AccelerationBounds:
                 self._ns, qv, dqv, self._rows, self._dt, self._inv_dt, self._naive
             )
             return BoxDetail(lo, hi, viable, torch.ones_like(viable))
+        screen = self._screen
+        use = self._screen_always or torch.compiler.is_compiling()
+        if screen is not None and q.dtype == torch.float32 and use:
+            return self._screened(q, dq, screen, flags)
+        return self._evaluate64(q, dq, self._cols)
+
+    def _screened(
+        self, q: torch.Tensor, dq: torch.Tensor, screen: _screen.ScreenParams, flags: bool
+    ) -> BoxDetail:
+        """The float32 screen, and the float64 evaluation of the states it leaves.
+
+        Those states are gathered into a fixed-size batch (``torch.nonzero_static``:
+        no data-dependent shapes); when more are left than it holds, the whole batch
+        is evaluated in float64 (``torch.cond`` when compiling). Used in compiled
+        graphs: eagerly, its many small operations cost more than the float64 ones.
+        """
+        low, high, ok = _screen.screened_box(q, dq, screen)
+        n, batch = q.shape
+        total = n * batch
+        cap = min(total, max(8, int(np.ceil(total * self._fallback_share))))
+        left = ~ok.reshape(-1)
+        idx = torch.nonzero_static(left, size=cap, fill_value=0).reshape(-1)
+        count = left.sum()
+
+        k = 4 if flags else 2
+
+        def whole(q, dq, low, high, ok, idx):
+            d = self._evaluate64(q.reshape(n, batch), dq.reshape(n, batch), self._cols)
+            return tuple(x.reshape(-1) for x in d[:k])
+
+        def gathered(q, dq, low, high, ok, idx):
+            d = self._evaluate64(q[idx], dq[idx], self._cols.at(idx // batch))
+            pairs = ((low, d.lower), (high, d.upper), (ok, d.viable), (ok, d.certified))
+            return tuple(fast.scatter(0, idx, slow) for fast, slow in pairs[:k])
+
+        # Flat operands: torch.cond's compiled branches assume their inputs' strides.
+        args = (*(x.reshape(-1) for x in (q, dq, low, high, ok)), idx)
+        if torch.compiler.is_compiling():
+            res = torch.cond(count > cap, whole, gathered, args)
+        else:
+            res = whole(*args) if int(count) > cap else gathered(*args)
+        out = [x.reshape(n, batch) for x in res]
+        return BoxDetail(*out) if flags else BoxDetail(out[0], out[1], None, None)  # type: ignore[arg-type]
+
+    def _evaluate64(self, q: torch.Tensor, dq: torch.Tensor, c: _Cols64) -> BoxDetail:
+        """The certified box by float64 arithmetic on the state as given, rounded inward."""
+        f = _formulas
         f32 = self._dtype == torch.float32
         # float64 arithmetic on the state as given (a float32 state converts exactly).
         q64, dq64 = q.to(torch.float64), dq.to(torch.float64)
         lo, hi, viable = _joint_box(
-            self._ns, q64, dq64, self._rows64, self._dt, self._inv_dt, self._naive
+            self._ns, q64, dq64, c.rows, self._dt, self._inv_dt, self._naive
         )
-        m = self._ctol + self._k_q * q64.abs() + self._k_dq * dq64.abs()
-        a, a_out = self._a64, self._a_out
+        m = c.rows[f.P_CTOL] + self._k_q * q64.abs() + self._k_dq * dq64.abs()
+        a, a_out = c.rows[f.P_DDQMAX], c.a_out
         up = (lambda x: _to_f32(x, True).to(torch.float64)) if f32 else (lambda x: x)
         down = (lambda x: _to_f32(x, False).to(torch.float64)) if f32 else (lambda x: x)
         low = torch.maximum(up(lo + m), -a_out)
@@ -539,13 +617,15 @@ class AccelerationBounds:
             -a_out,
             torch.where(at_hi & ~at_lo, a_out, torch.where(dq64 > 0.0, -a_out, a_out)),
         )
-        point = torch.where(viable, brake, self._recovery(q64, dq64, lo, up, down) if f32 else lo)
+        point = torch.where(
+            viable, brake, self._recovery(q64, dq64, lo, up, down, c) if f32 else lo
+        )
         nan = torch.isnan(lo) | torch.isnan(hi)
         lower = torch.where(nan, lo, torch.where(cert, low, point)).to(self._dtype)
         upper = torch.where(nan, hi, torch.where(cert, high, point)).to(self._dtype)
         return BoxDetail(lower, upper, viable, cert)
 
-    def _recovery(self, q: Any, dq: Any, r: Any, up: Any, down: Any) -> torch.Tensor:
+    def _recovery(self, q: Any, dq: Any, r: Any, up: Any, down: Any, c: _Cols64) -> torch.Tensor:
         """The float32 neighbour of the float64 recovery command ``r`` that keeps its limits.
 
         Of the float32 values just below and just above ``r`` (inside the float32
@@ -553,25 +633,25 @@ class AccelerationBounds:
         (under the worst disturbance) that ``r`` keeps; the nearer one when both do; the
         one that breaks the kept limits by less when neither does.
         """
-        a_out = self._a_out
+        a_out = c.a_out
         c_dn = torch.maximum(torch.minimum(down(r), a_out), -a_out)
         c_up = torch.minimum(torch.maximum(up(r), -a_out), a_out)
         # The excesses are float64 values: ``tau`` bounds their rounding, so a limit
         # counts as kept by r unless surely broken, and by a candidate only if surely kept.
-        p, dt = self._rows64, self._dt
-        g = self._a64 + p[_formulas.P_W]
-        tau_q = _U64_8 * (q.abs() + dt * dq.abs() + dt * dt * g + self._q_scale)
+        p, dt = c.rows, self._dt
+        g = p[_formulas.P_DDQMAX] + p[_formulas.P_W]
+        tau_q = _U64_8 * (q.abs() + dt * dq.abs() + dt * dt * g + c.q_scale)
         tau_v = _U64_8 * (dq.abs() + dt * g + p[_formulas.P_DQMAX])
         # Every limit is monotone in the command: the candidate above r can only break
         # the limits that push up (above q_max, above dq_max) more than r, the one below
         # only those that push down. r's kept limits need both sides; each candidate one.
-        r_up, r_dn = self._excess_up(q, dq, r), self._excess_down(q, dq, r)
+        r_up, r_dn = self._excess_up(q, dq, r, p), self._excess_down(q, dq, r, p)
         kept_up = [e <= t for e, t in zip(r_up, (tau_q, tau_v), strict=True)]
         kept_dn = [e <= t for e, t in zip(r_dn, (tau_q, tau_v), strict=True)]
         scores = []
         for ex, kept in (
-            (self._excess_down(q, dq, c_dn), kept_dn),
-            (self._excess_up(q, dq, c_up), kept_up),
+            (self._excess_down(q, dq, c_dn, p), kept_dn),
+            (self._excess_up(q, dq, c_up, p), kept_up),
         ):
             bad = torch.zeros_like(q, dtype=torch.bool)
             score = torch.zeros_like(q)
@@ -585,19 +665,21 @@ class AccelerationBounds:
         take_up = torch.where(bad_dn & bad_up, s_up < s_dn, ~bad_up & (bad_dn | nearer_up))
         return torch.where(take_up, c_up, c_dn)
 
-    def _excess_up(self, q: Any, dq: Any, a: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    def _excess_up(
+        self, q: Any, dq: Any, a: Any, p: list[Any]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(above q_max, above dq_max)`` of one step at command ``a`` under ``+w_max``.
 
         Position over the continuous step (rad), velocity at its end (rad/s); float64,
         <= 0: kept. Both grow with ``a``.
         """
-        p = self._rows64
         q_top, v1 = self._extreme(q, dq, a + p[_formulas.P_W], upper=True)
         return q_top - p[_formulas.P_QMAX], v1 - p[_formulas.P_DQMAX]
 
-    def _excess_down(self, q: Any, dq: Any, a: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    def _excess_down(
+        self, q: Any, dq: Any, a: Any, p: list[Any]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(below q_min, below -dq_max)`` of one step at ``a`` under ``-w_max``; fall with ``a``."""
-        p = self._rows64
         q_bot, v1 = self._extreme(q, dq, a - p[_formulas.P_W], upper=False)
         return p[_formulas.P_QMIN] - q_bot, -p[_formulas.P_DQMAX] - v1
 
@@ -628,7 +710,7 @@ class AccelerationBounds:
             StateError: wrong shape.
             ValueError: wrong device.
         """
-        d = self._evaluate(*self._states(q, dq))
+        d = self._evaluate(*self._states(q, dq), flags=False)
         return Box(d.lower, d.upper)
 
     def detail(self, q: torch.Tensor, dq: torch.Tensor) -> BoxDetail:

@@ -27,7 +27,10 @@ def test_traces_as_one_graph(dtype, method):
     b = AccelerationBounds(PANDA, 0.05, w, method, dtype=dtype)
     torch._dynamo.reset()
     f = torch.compile(b.detail, fullgraph=True, backend="eager")
-    got, ref = f(q, dq), b.detail(q, dq)
+    got = f(q, dq)
+    b._screen_always = True  # compiled graphs take the float32 screen: the same eagerly
+    ref = b.detail(q, dq)
+    b._screen_always = False
     for x, y in zip(got, ref, strict=True):
         assert torch.equal(x, y)
     if dtype == torch.float64 or method == "naive":  # (tracing the certified path twice is slow)
@@ -53,3 +56,31 @@ def test_inductor_compiled_box_is_still_certified(dtype):
     ok = d.certified & r.certified & r.viable
     assert bool((d.lower.double()[ok] >= r.lower[ok]).all())
     assert bool((d.upper.double()[ok] <= r.upper[ok]).all())
+
+
+@pytest.mark.parametrize("backend", ["eager", "inductor"])
+@pytest.mark.parametrize("share", [1.0, 1.0 / 32.0])
+def test_compiled_screen_gathers_or_takes_the_whole_batch(share, backend):
+    """Few states left by the screen: gathered; more than it holds: the whole batch in
+    float64 (torch.cond). Traced, the box is the eager screen's bit for bit; fused by
+    inductor (which may round differently), certified boxes stay inside the float64
+    evaluation's."""
+    rng = np.random.default_rng(4)
+    w = max_disturbance(PANDA, 0.05)
+    q, dq = states(rng, PANDA, w, 512)  # a quarter outside the kernel, half on its edge
+    tq, tdq = torch.as_tensor(q, dtype=torch.float32), torch.as_tensor(dq, dtype=torch.float32)
+    b = AccelerationBounds(PANDA, 0.05, w)
+    b._fallback_share = share
+    torch._dynamo.reset()
+    got = torch.compile(b.detail, fullgraph=True, backend=backend)(tq, tdq)
+    plain = b.detail(tq, tdq)  # eager: the float64 evaluation
+    assert torch.equal(got.viable, plain.viable)
+    both = got.certified & plain.certified
+    assert bool((got.lower[both] >= plain.lower[both]).all())
+    assert bool((got.upper[both] <= plain.upper[both]).all())
+    assert bool((got.lower <= got.upper).all())
+    if backend == "eager":
+        b._screen_always = True
+        ref = b.detail(tq, tdq)
+        for x, y in zip(got, ref, strict=True):
+            assert torch.equal(x, y)

@@ -13,6 +13,10 @@ level, with the oracle of tests/oracle.py (no library formula):
 2. Outside the exact kernel, the float32 command breaks no limit (position over the
    step, velocity at its end) that the float64 recovery command keeps.
 3. The certified float32 box lies inside the float64 box.
+
+Each check runs twice: the float64 evaluation (eager's path), and the float32 screen
+(``safe_joint_env.torch._screen``, compiled graphs' path) with every state it leaves
+to the float64 evaluation gathered.
 """
 
 from __future__ import annotations
@@ -26,11 +30,13 @@ import torch
 from safe_joint_env import AccelerationBounds as NpBounds
 from safe_joint_env import JointLimits, max_disturbance
 from safe_joint_env.errors import Float32LimitWarning
-from safe_joint_env.torch import AccelerationBounds
+from safe_joint_env.torch import AccelerationBounds, _screen
 from tests import oracle
 from tests.torch._states import cases, extreme_limits, states, w_levels
 
 CASES = cases()
+#: The screen's run of a check (in the slow run: the fast one has the screen's own tests).
+SLOW_SCREEN = pytest.param(True, marks=pytest.mark.slow)
 ULPS = (0, 1, 2, 4, 16)
 
 
@@ -50,10 +56,14 @@ def _joint(lim: JointLimits, j: int) -> JointLimits:
     )
 
 
-def _quiet_bounds(lim, dt, w, **kw):
+def _quiet_bounds(lim, dt, w, screen=False, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", Float32LimitWarning)
-        return AccelerationBounds(lim, dt, w, **kw)
+        b = AccelerationBounds(lim, dt, w, **kw)
+    if screen:  # the compiled path's screen, eagerly; every leftover state gathered
+        b._screen_always = True
+        b._fallback_share = 1.0
+    return b
 
 
 def _scale(lim, q, dt):
@@ -61,13 +71,13 @@ def _scale(lim, q, dt):
     return 1.0 + np.abs(q) + span + lim.dq_max * (1.0 + dt) + lim.dq_max**2 / lim.ddq_max
 
 
-def check_float32_path(lim, dt, w, q, dq, method="viability"):
+def check_float32_path(lim, dt, w, q, dq, method="viability", screen=False):
     """Assert guarantees 1-3 on the float64 arrays ``q``, ``dq`` (m, n).
 
     Returns the number of joint states in the exact kernel, outside it, and of
     non-certified ones in it.
     """
-    b32 = _quiet_bounds(lim, dt, w, method=method)
+    b32 = _quiet_bounds(lim, dt, w, screen=screen, method=method)
     ref = NpBounds(lim, dt, b32.w_max, method)
     tq, tdq = torch.from_numpy(q), torch.from_numpy(dq)
     is32 = (q.astype(np.float32).astype(np.float64) == q).all() and (
@@ -144,15 +154,38 @@ def _edge_states(rng, lim, w, m):
     return ulp_shift(q, rng).astype(np.float64), ulp_shift(dq, rng).astype(np.float64)
 
 
+@pytest.mark.parametrize("screen", [False, SLOW_SCREEN], ids=["float64", "screen"])
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
 @pytest.mark.parametrize("level", [0, 2])
-def test_float32_commands_are_exactly_safe(case, level):
+def test_float32_commands_are_exactly_safe(case, level, screen):
     _, lim, dt = case
     rng = np.random.default_rng(11 + level)
     w = w_levels(lim, dt)[level]
     q, dq = _edge_states(rng, lim, w, 600)
-    n_in, n_out, _ = check_float32_path(lim, dt, w, q, dq)
+    n_in, n_out, _ = check_float32_path(lim, dt, w, q, dq, screen=screen)
     assert n_in > 100 and n_out > 50
+
+
+def _screened_share(lim, dt, w, q, dq) -> float:
+    b = _quiet_bounds(lim, dt, w)
+    tq = torch.from_numpy(q).float().t().contiguous()
+    tdq = torch.from_numpy(dq).float().t().contiguous()
+    return float(_screen.screened_box(tq, tdq, b._screen)[2].float().mean())
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_the_screen_certifies_states_inside_the_kernel(case):
+    """Uniform viable states (and near-edge ones): the screen keeps most, all exactly safe."""
+    _, lim, dt = case
+    rng = np.random.default_rng(5)
+    w = w_levels(lim, dt)[1]
+    q, dq = oracle.sample_viable(rng, lim, w, 500, boundary_share=0.0)
+    q = q.astype(np.float32).astype(np.float64)
+    dq = dq.astype(np.float32).astype(np.float64)
+    assert _screened_share(lim, dt, w, q, dq) > 0.5
+    check_float32_path(lim, dt, w, q, dq, screen=True)
+    q2, dq2 = _edge_states(rng, lim, w, 300)  # near the edge: ulps away, some screened
+    check_float32_path(lim, dt, w, q2, dq2, screen=True)
 
 
 @pytest.mark.parametrize("case", CASES[:4], ids=[c[0] for c in CASES[:4]])
@@ -165,15 +198,16 @@ def test_float64_states_into_the_float32_object(case):
     check_float32_path(lim, dt, w, q, dq)
 
 
+@pytest.mark.parametrize("screen", [False, SLOW_SCREEN], ids=["float64", "screen"])
 @pytest.mark.parametrize("ddq", [0.9, 10.1, np.float32(0.9), 10.0])
 @pytest.mark.parametrize("dt", [0.1, 0.01])
-def test_limits_float32_cannot_represent(ddq, dt):
+def test_limits_float32_cannot_represent(ddq, dt, screen):
     """ddq_max 0.9 / 10.1, dt 0.1: only the documented braking-end case may exceed, by command_slack."""
     lim = JointLimits([-1.0, -1e3, 0.0], [1.0, 1e3, 0.5], [5.0, 40.0, 2.0], ddq)
     rng = np.random.default_rng(int(ddq * 10) + int(1 / dt))
     w = w_levels(lim, dt)[2]
     q, dq = _edge_states(rng, lim, w, 800)
-    check_float32_path(lim, dt, w, q, dq)
+    check_float32_path(lim, dt, w, q, dq, screen=screen)
     b = _quiet_bounds(lim, dt, w)
     representable = float(np.float32(ddq)) == float(ddq)
     assert (b.command_slack == 0).all() == representable
@@ -250,7 +284,8 @@ def test_naive_method_box_in_range(method):
 
 
 @pytest.mark.slow
-def test_many_extreme_limit_sets():
+@pytest.mark.parametrize("screen", [False, True], ids=["float64", "screen"])
+def test_many_extreme_limit_sets(screen):
     """30 random extreme limit sets x 3 disturbance levels, float32 and float64 states."""
     rng = np.random.default_rng(2026)
     total = 0
@@ -258,6 +293,9 @@ def test_many_extreme_limit_sets():
         lim, dt = extreme_limits(rng, n=4)
         for w in w_levels(lim, dt):
             q, dq = _edge_states(rng, lim, w, 400) if s % 2 else states(rng, lim, w, 400)
-            n_in, n_out, _ = check_float32_path(lim, dt, w, q, dq)
+            if screen and s % 3 == 0:  # uniform viable states: the screen's own boxes
+                q, dq = oracle.sample_viable(rng, lim, w, 400, boundary_share=0.2)
+                q, dq = (x.astype(np.float32).astype(np.float64) for x in (q, dq))
+            n_in, n_out, _ = check_float32_path(lim, dt, w, q, dq, screen=screen)
             total += n_in + n_out
     assert total > 100_000
