@@ -620,7 +620,7 @@ def _geometric_bounds(ch: _Chain, dq_max: NDArray) -> tuple[NDArray, NDArray]:
 
 
 def _geometric_terms(ch: _Chain, dq_max: NDArray) -> _Geometric:
-    """The terms of :func:`_geometric_bounds` (each one a bound by itself).
+    """The terms of `_geometric_bounds` (each one a bound by itself).
 
     From the triangle inequality on the chain, not from the joint box: ``rho_bi``, the
     largest distance of body b's centre of mass from joint i's axis, is at most the

@@ -58,7 +58,7 @@ def test_inductor_compiled_box_is_still_certified(dtype):
     assert bool((d.upper.double()[ok] <= r.upper[ok]).all())
 
 
-@pytest.mark.parametrize("backend", ["eager", "inductor"])
+@pytest.mark.parametrize("backend", ["eager", pytest.param("inductor", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("share", [1.0, 1.0 / 32.0])
 def test_compiled_screen_gathers_or_takes_the_whole_batch(share, backend):
     """Few states left by the screen: gathered; more than it holds: the whole batch in
