@@ -90,10 +90,19 @@ class _Cols64(NamedTuple):
             [r[:, 0][joint] for r in self.rows], self.a_out[:, 0][joint], self.q_scale[:, 0][joint]
         )
 
+    def tiled(self, width: int) -> _Cols64:
+        """Rows ``(width,)`` against row-major states ``(rows, width)`` (`_screen.row`)."""
+        row = _screen.row
+        return _Cols64(
+            [row(r, width) for r in self.rows], *(row(x, width) for x in (self.a_out, self.q_scale))
+        )
 
-#: Share of a batch's joint states the float32 screen may leave to the float64
-#: evaluation within its fixed-size gather; more take the whole batch in float64.
-FALLBACK_SHARE = 1.0 / 32.0
+
+#: Share of a batch's blocks of joint states the float32 screen may leave to the
+#: float64 evaluation within its fixed-size gather; more take the whole batch in float64.
+FALLBACK_SHARE = 1.0 / 128.0
+#: Joint states per block of that gather (consecutive in the joint-major layout).
+BLOCK = 32
 
 
 class Box(NamedTuple):
@@ -387,6 +396,14 @@ class AccelerationBounds:
             )
             if dtype == torch.float32 and not self._naive:
                 self._screen = _screen.screen_params(p64, self._dt, self._inv_dt, a_out, dev)
+            if self._screen is not None:
+                # The screen's layouts: rows of lcm(n, 8) joint states, or of n (batch
+                # sizes that do not fill the wider rows).
+                self._wide = int(self._n * 8 // np.gcd(self._n, 8))
+                self._layouts = {
+                    w: (_screen.tiled(self._screen, w), self._cols.tiled(w))
+                    for w in {self._wide, self._n}
+                }
 
     # ---------------------------------------------------------------- properties
     @property
@@ -536,6 +553,12 @@ class AccelerationBounds:
         screen then carries two outputs instead of four.
         """
         shape, n = q.shape, self._n
+        if self._uses_screen(q):
+            rows = q.numel() // n
+            wide = self._wide
+            width = wide if rows % (wide // n) == 0 else n
+            d = self._screened(q.reshape(-1, width), dq.reshape(-1, width), width, flags)
+            return BoxDetail(*(None if x is None else x.reshape(shape) for x in d))
         d = self._evaluate_cols(
             q.reshape(-1, n).t().contiguous(), dq.reshape(-1, n).t().contiguous(), flags
         )
@@ -549,38 +572,44 @@ class AccelerationBounds:
                 self._ns, qv, dqv, self._rows, self._dt, self._inv_dt, self._naive
             )
             return BoxDetail(lo, hi, viable, torch.ones_like(viable))
-        screen = self._screen
-        use = self._screen_always or torch.compiler.is_compiling()
-        if screen is not None and q.dtype == torch.float32 and use:
-            return self._screened(q, dq, screen, flags)
         return self._evaluate64(q, dq, self._cols)
 
-    def _screened(
-        self, q: torch.Tensor, dq: torch.Tensor, screen: _screen.ScreenParams, flags: bool
-    ) -> BoxDetail:
+    def _uses_screen(self, q: torch.Tensor) -> bool:
+        """Compiled float32 states of a sound float32 object take the screen."""
+        use = self._screen_always or torch.compiler.is_compiling()
+        return self._screen is not None and q.dtype == torch.float32 and use
+
+    def _screened(self, q: torch.Tensor, dq: torch.Tensor, width: int, flags: bool) -> BoxDetail:
         """The float32 screen, and the float64 evaluation of the states it leaves.
 
-        Those states are gathered into a fixed-size batch (``torch.nonzero_static``:
-        no data-dependent shapes); when more are left than it holds, the whole batch
-        is evaluated in float64 (``torch.cond`` when compiling). Used in compiled
-        graphs: eagerly, its many small operations cost more than the float64 ones.
+        The states it leaves are gathered by blocks of `BLOCK` consecutive joint states
+        (``torch.nonzero_static`` over the blocks: no data-dependent shapes, and a
+        short index), at most `FALLBACK_SHARE` of the blocks; when more blocks hold a
+        left state, the whole batch is evaluated in float64 (``torch.cond`` when
+        compiling). Used in compiled graphs: eagerly, its many small operations cost
+        more than the float64 ones.
         """
+        screen, cols = self._layouts[width]
         low, high, ok = _screen.screened_box(q, dq, screen)
-        n, batch = q.shape
-        total = n * batch
-        cap = min(total, max(8, int(np.ceil(total * self._fallback_share))))
-        left = ~ok.reshape(-1)
-        idx = torch.nonzero_static(left, size=cap, fill_value=0).reshape(-1)
+        rows, n = q.shape[0], self._n
+        total = rows * width
+        blocks = -(-total // BLOCK)
+        cap = min(blocks, max(1, int(np.ceil(blocks * self._fallback_share))))
+        left = torch.nn.functional.pad(~ok.reshape(-1), (0, blocks * BLOCK - total))
+        left = left.reshape(blocks, BLOCK).any(dim=1)
+        first = torch.nonzero_static(left, size=cap, fill_value=0).reshape(-1, 1) * BLOCK
+        idx = (first + torch.arange(BLOCK, device=q.device)).reshape(-1).clamp(max=total - 1)
         count = left.sum()
 
         k = 4 if flags else 2
 
         def whole(q, dq, low, high, ok, idx):
-            d = self._evaluate64(q.reshape(n, batch), dq.reshape(n, batch), self._cols)
+            d = self._evaluate64(q.reshape(rows, width), dq.reshape(rows, width), cols)
             return tuple(x.reshape(-1) for x in d[:k])
 
         def gathered(q, dq, low, high, ok, idx):
-            d = self._evaluate64(q[idx], dq[idx], self._cols.at(idx // batch))
+            # Blocks overlap (the fill, the clamped tail): their states get equal values.
+            d = self._evaluate64(q[idx], dq[idx], self._cols.at(idx % n))
             pairs = ((low, d.lower), (high, d.upper), (ok, d.viable), (ok, d.certified))
             return tuple(fast.scatter(0, idx, slow) for fast, slow in pairs[:k])
 
@@ -590,7 +619,7 @@ class AccelerationBounds:
             res = torch.cond(count > cap, whole, gathered, args)
         else:
             res = whole(*args) if int(count) > cap else gathered(*args)
-        out = [x.reshape(n, batch) for x in res]
+        out = [x.reshape(rows, width) for x in res]
         return BoxDetail(*out) if flags else BoxDetail(out[0], out[1], None, None)  # type: ignore[arg-type]
 
     def _evaluate64(self, q: torch.Tensor, dq: torch.Tensor, c: _Cols64) -> BoxDetail:
