@@ -107,6 +107,16 @@ def derived_params(q_min, q_max, dq_max, ddq_max, w, dt):
     return brake, eps_q, 2.0 * brake * eps_q, KERNEL_SLACK * dq_max, ctol
 
 
+def state_margin_coefficients(dt: float) -> tuple[float, float]:
+    """``(k_q, k_dq) = (2 KERNEL_SLACK / dt^2, 2 KERNEL_SLACK / dt)`` (plain floats, ``dt > 0``).
+
+    The float32 path's inward margin is ``ctol + k_q |q| + k_dq |dq|``: the rounding of
+    the step terms of a state far from the origin, as an acceleration over one step
+    (the same form as ``ctol``'s ``2 eps_q / dt^2``).
+    """
+    return 2.0 * KERNEL_SLACK / (dt * dt), 2.0 * KERNEL_SLACK / dt
+
+
 def kernel_sides(q, dq, q_min, q_max, dq_max, brake, eps_q, eps_v2, eps_v):
     """Upper-side and lower-side membership of the robust kernel, Eq. (9)-(11), with slack.
 

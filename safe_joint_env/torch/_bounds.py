@@ -381,14 +381,14 @@ class AccelerationBounds:
             )
         self._screen: _screen.ScreenParams | None = None
         self._fallback_share = FALLBACK_SHARE
+        self._block = BLOCK  # tests and benchmarks: 1 keeps every screened state's own box
         self._screen_always = False  # tests: the screen in eager mode too
         if self._certify:
             dev, f64 = self._device, torch.float64
             # The inward margin of the float64 box: ctol (crossings of the raw sides
             # and the kernel's slack, Guarantee 4 of docs/guarantees.md) plus the
             # rounding of the step terms of states far from the origin.
-            self._k_q = 2.0 * f.KERNEL_SLACK / (self._dt * self._dt)
-            self._k_dq = 2.0 * f.KERNEL_SLACK / self._dt
+            self._k_q, self._k_dq = f.state_margin_coefficients(self._dt)
             self._cols = _Cols64(
                 [torch.as_tensor(r, dtype=f64, device=dev)[:, None] for r in p64],
                 torch.as_tensor(a_out, dtype=f64, device=dev)[:, None],
@@ -593,12 +593,13 @@ class AccelerationBounds:
         low, high, ok = _screen.screened_box(q, dq, screen)
         rows, n = q.shape[0], self._n
         total = rows * width
-        blocks = -(-total // BLOCK)
+        block = self._block
+        blocks = -(-total // block)
         cap = min(blocks, max(1, int(np.ceil(blocks * self._fallback_share))))
-        left = torch.nn.functional.pad(~ok.reshape(-1), (0, blocks * BLOCK - total))
-        left = left.reshape(blocks, BLOCK).any(dim=1)
-        first = torch.nonzero_static(left, size=cap, fill_value=0).reshape(-1, 1) * BLOCK
-        idx = (first + torch.arange(BLOCK, device=q.device)).reshape(-1).clamp(max=total - 1)
+        left = torch.nn.functional.pad(~ok.reshape(-1), (0, blocks * block - total))
+        left = left.reshape(blocks, block).any(dim=1)
+        first = torch.nonzero_static(left, size=cap, fill_value=0).reshape(-1, 1) * block
+        idx = (first + torch.arange(block, device=q.device)).reshape(-1).clamp(max=total - 1)
         count = left.sum()
 
         k = 4 if flags else 2

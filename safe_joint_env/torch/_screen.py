@@ -244,11 +244,12 @@ def screen_params(
         "ctol": _pad(K * p64[f.P_CTOL] * (1 + _REL64)),
     }
     rho_z = float(max(np.max(rho_z_u), np.max(rho_z_d)))
+    k_q, k_dq = f.state_margin_coefficients(dt)
     s = {k: float(sh[k][0]) for k in ("dt", "inv", "c2", "half", "four_dt")}
     s |= {
         "stop_s": float(_pad(K * 1.6 * (R + 3 * U))),
-        "k_q": float(_pad(K * 2.0 * f.KERNEL_SLACK / (dt * dt) * (1 + _REL64))),
-        "k_dq": float(_pad(K * 2.0 * f.KERNEL_SLACK / dt * (1 + _REL64))),
+        "k_q": float(_pad(K * k_q * (1 + _REL64))),
+        "k_dq": float(_pad(K * k_dq * (1 + _REL64))),
         "z_lo": float(_f32(1.0 - (rho_z + 2 * U), up=False)),
         "z_hi": float(_f32(1.0 + (rho_z + 2 * U), up=True)),
         "f_lo": float(_f32(1.0 - (rho_f + 2 * U), up=False)),

@@ -63,6 +63,7 @@ def _quiet_bounds(lim, dt, w, screen=False, **kw):
     if screen:  # the compiled path's screen, eagerly; every leftover state gathered
         b._screen_always = True
         b._fallback_share = 1.0
+        b._block = 1  # screened states keep their own box (blocks would overwrite them)
     return b
 
 
