@@ -172,7 +172,7 @@ def _tightening_row(
     b32 = AccelerationBounds(lim, dt, w)
     screened = ""
     if screen:  # the compiled graphs' float32 screen, evaluated eagerly, all leftovers gathered
-        b32._screen_always, b32._fallback_share, b32._block = True, 1.0, 1
+        b32._screen_every_state()
     b64 = AccelerationBounds(lim, dt, w, dtype=torch.float64, certify=True)
     plain = AccelerationBounds(lim, dt, w, dtype=torch.float64)
     q32 = torch.as_tensor(q, dtype=torch.float32)

@@ -59,7 +59,7 @@ def check(lim: JointLimits, dt: float, w: np.ndarray, q: torch.Tensor, dq: torch
     screen = AccelerationBounds(lim, dt, w)
     if screen._screen is None:  # limits too extreme for the screen: float64 serves all
         return q.numel(), 0, 0, None
-    screen._screen_always, screen._fallback_share, screen._block = True, 1.0, 1
+    screen._screen_every_state()
     ref = AccelerationBounds(lim, dt, w)
     ref._screen = None
     d64, d32 = ref.detail(q, dq), screen.detail(q, dq)

@@ -101,7 +101,7 @@ class _Cols64(NamedTuple):
 #: Share of a batch's blocks of joint states the float32 screen may leave to the
 #: float64 evaluation within its fixed-size gather; more take the whole batch in float64.
 FALLBACK_SHARE = 1.0 / 128.0
-#: Joint states per block of that gather (consecutive in the joint-major layout).
+#: Joint states per block of that gather (consecutive in the screen's row-major layout).
 BLOCK = 32
 
 
@@ -573,6 +573,14 @@ class AccelerationBounds:
             )
             return BoxDetail(lo, hi, viable, torch.ones_like(viable))
         return self._evaluate64(q, dq, self._cols)
+
+    def _screen_every_state(self) -> None:
+        """Tests and benchmarks: the screen eagerly too, every state it leaves by itself.
+
+        Blocks of one: each state the screen certifies keeps its own box (in a block with
+        a state it leaves, it would get the float64 box).
+        """
+        self._screen_always, self._fallback_share, self._block = True, 1.0, 1
 
     def _uses_screen(self, q: torch.Tensor) -> bool:
         """Compiled float32 states of a sound float32 object take the screen."""

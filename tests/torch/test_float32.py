@@ -61,9 +61,7 @@ def _quiet_bounds(lim, dt, w, screen=False, **kw):
         warnings.simplefilter("ignore", Float32LimitWarning)
         b = AccelerationBounds(lim, dt, w, **kw)
     if screen:  # the compiled path's screen, eagerly; every leftover state gathered
-        b._screen_always = True
-        b._fallback_share = 1.0
-        b._block = 1  # screened states keep their own box (blocks would overwrite them)
+        b._screen_every_state()
     return b
 
 
