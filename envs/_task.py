@@ -77,6 +77,10 @@ class ReachTask:
     ``"sparse"`` (panda-gym's): ``reward_dist = -1`` unless successful, ``reward_success =
     0``. ``reward_ctrl = -effort_weight * ||acc / ddq_max||^2``. ``terminate_on_success``
     ends the episode after ``success_steps`` successful steps in a row.
+
+    A step is successful when the distance is below ``success_threshold`` and, with
+    ``stop_speed``, the arm is also stopped: every joint's ``|dq| / dq_max`` (the step's
+    ``speed``, its largest) at most ``stop_speed``. None: the speed is not checked.
     """
 
     def __init__(
@@ -87,6 +91,7 @@ class ReachTask:
         success_bonus: float,
         terminate_on_success: bool,
         success_steps: int,
+        stop_speed: float | None = None,
     ) -> None:
         if reward_type not in REWARD_TYPES:
             raise ValueError(
@@ -100,7 +105,17 @@ class ReachTask:
             or success_steps < 1
         ):
             raise ValueError(f"Expected success_steps to be an integer >= 1, got {success_steps!r}")
+        if stop_speed is not None and not (
+            isinstance(stop_speed, (int, float, np.floating))
+            and not isinstance(stop_speed, bool)
+            and np.isfinite(stop_speed)
+            and stop_speed > 0
+        ):
+            raise ValueError(
+                f"Expected stop_speed > 0 (a share of dq_max) or None, got {stop_speed!r}"
+            )
         self.reward_type = reward_type
+        self.stop_speed = None if stop_speed is None else float(stop_speed)
         self.success_threshold = float(success_threshold)
         self.effort_weight = float(effort_weight)
         self.success_bonus = float(success_bonus)
@@ -109,9 +124,20 @@ class ReachTask:
         self.ever_success = False
         self.streak = 0
 
-    def goal_terms(self, d: Any) -> tuple[Any, Any]:
-        """``(reward_dist, reward_success)`` for distances ``d`` (m): one formula for both uses."""
+    def successful(self, d: Any, speed: Any) -> Any:
+        """Whether distances ``d`` (m) at speeds ``speed`` (largest ``|dq| / dq_max``) succeed."""
         success = d < self.success_threshold
+        if self.stop_speed is None:
+            return success
+        return success & (speed <= self.stop_speed)
+
+    def goal_terms(self, d: Any, speed: Any = 0.0) -> tuple[Any, Any]:
+        """``(reward_dist, reward_success)`` for distances ``d`` (m) and speeds ``speed``.
+
+        One formula for the step and for `ReachEnv.goal_reward`; ``speed`` (the largest
+        ``|dq| / dq_max``) matters only with ``stop_speed``.
+        """
+        success = self.successful(d, speed)
         if self.reward_type == "dense":
             return -d, np.where(success, self.success_bonus, 0.0)
         return np.where(success, 0.0, -1.0), np.zeros_like(d)
@@ -121,9 +147,9 @@ class ReachTask:
         self.ever_success = False
         self.streak = 0
 
-    def record(self, dist: float) -> tuple[bool, bool]:
-        """``(success, done)`` for this step's distance ``dist`` (m); counts the streak."""
-        success = dist < self.success_threshold
+    def record(self, dist: float, speed: float) -> tuple[bool, bool]:
+        """``(success, done)`` for this step's distance ``dist`` (m) and ``speed``; counts the streak."""
+        success = bool(self.successful(dist, speed))
         self.ever_success = self.ever_success or success
         self.streak = self.streak + 1 if success else 0
         return success, self.terminate_on_success and self.streak >= self.success_steps

@@ -106,7 +106,8 @@ class ReachEnv(MujocoEnv):
         a_prev]``, ``achieved_goal = ee``, ``desired_goal = target`` (gymnasium-robotics;
         ``compute_reward`` = `goal_reward`, vectorised for HER).
 
-    ``info`` on every step: the reward terms, ``distance``, ``is_success`` (this step),
+    ``info`` on every step: the reward terms, ``distance``, ``speed`` (the largest ``|dq|
+    / dq_max``), ``is_success`` (this step),
     ``is_success_any`` (some step so far); the continuous-time extremes of the step
     ``joint_q_min``/``joint_q_max`` (rad), ``joint_dq_abs_max`` (rad/s) and
     ``acc_command`` (rad/s^2), all (n,); ``physics_unstable``. Torque mode adds
@@ -163,6 +164,9 @@ class ReachEnv(MujocoEnv):
             ``terminate_on_success``: 1 ends it on arrival; more make the agent arrive
             and stay (a hold), since passing through the target does not end it.
         success_threshold: Distance counted as success, m.
+        stop_speed: With it, success also needs the arm stopped: every joint's ``|dq| /
+            dq_max`` at most ``stop_speed`` at the end of the step (``info["speed"]``
+            holds the largest). None (default): the speed is not checked.
         effort_weight: Weight of the effort term.
         success_bonus: Reward added on success (dense reward).
         distance_scale: Length, m, that the ``target - ee`` slice of the normalized
@@ -208,6 +212,7 @@ class ReachEnv(MujocoEnv):
         terminate_on_success: bool = False,
         success_steps: int = 1,
         success_threshold: float = 0.05,
+        stop_speed: float | None = None,
         effort_weight: float = 0.01,
         success_bonus: float = 1.0,
         distance_scale: float = 1.0,
@@ -255,7 +260,7 @@ class ReachEnv(MujocoEnv):
             raise ValueError(f"Expected target_delta > 0 (s), got {target_delta}")
         self._task = _task.ReachTask(
             reward_type, success_threshold, effort_weight, success_bonus,
-            terminate_on_success, success_steps,
+            terminate_on_success, success_steps, stop_speed,
         )  # fmt: skip
         real = isinstance(distance_scale, (int, float)) and not isinstance(distance_scale, bool)
         if not (real and np.isfinite(distance_scale) and distance_scale > 0):
@@ -391,6 +396,11 @@ class ReachEnv(MujocoEnv):
     def success_steps(self) -> int:
         """Consecutive successful steps that end the episode when `terminate_on_success`."""
         return self._task.success_steps
+
+    @property
+    def stop_speed(self) -> float | None:
+        """Largest ``|dq| / dq_max`` of a successful step (None: not checked)."""
+        return self._task.stop_speed
 
     @property
     def near_limit_fraction(self) -> float | None:
@@ -629,13 +639,16 @@ class ReachEnv(MujocoEnv):
             achieved_goal: End-effector positions, m, shape (..., 3).
             desired_goal: Targets, m, shape (..., 3).
             info: A step's ``info`` dict or an array/list of them (one per row); their
-                ``reward_ctrl`` (which does not depend on the goal) is added when present.
+                ``reward_ctrl`` (which does not depend on the goal) is added when present,
+                and with `stop_speed` their ``speed`` decides success with the distance
+                (a missing ``speed`` counts as stopped).
 
         Returns:
             The rewards, shape (...) (a float for single positions).
         """
         d = _task.distance(achieved_goal, desired_goal)
-        r_dist, r_succ = self._task.goal_terms(d)
+        speed = _task.info_term(info, "speed", np.shape(d))
+        r_dist, r_succ = self._task.goal_terms(d, speed)
         return r_dist + r_succ + _task.info_term(info, "reward_ctrl", np.shape(d))
 
     # ------------------------------------------------------------ action maps
@@ -723,17 +736,19 @@ class ReachEnv(MujocoEnv):
         obs = self._get_obs()
         task = self._task
         dist = float(_task.distance(self.data.site_xpos[self._ee_site], self._target))
-        r_dist, r_succ = (float(x) for x in task.goal_terms(dist))
+        speed = float(np.max(np.abs(self.data.qvel[self._vi] * self._inv_dq)))
+        r_dist, r_succ = (float(x) for x in task.goal_terms(dist, speed))
         # np.errstate costs more than the rest of this; a quiet action cannot overflow here
         with contextlib.nullcontext() if quiet else np.errstate(over="ignore"):
             u = acc / self._ddq_max
             r_ctrl = -task.effort_weight * float(u @ u)
-        success, done = task.record(dist)
+        success, done = task.record(dist, speed)
         info.update(
             reward_dist=r_dist,
             reward_ctrl=r_ctrl,
             reward_success=r_succ,
             distance=dist,
+            speed=speed,
             is_success=success,
             is_success_any=task.ever_success,
         )
