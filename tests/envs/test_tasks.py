@@ -94,11 +94,12 @@ def test_goal_observation_and_vectorised_compute_reward(env_id):
     np.testing.assert_allclose(relabel, u.success_bonus + ctrl)
 
 
+@pytest.mark.parametrize("stop_speed", [None, 0.3])
 @pytest.mark.parametrize("reward_type", ["dense", "sparse"])
-def test_step_reward_equals_compute_reward_bitwise(env_id, reward_type):
+def test_step_reward_equals_compute_reward_bitwise(env_id, reward_type, stop_speed):
     """SB3's goal-env check compares with ``==`` on unseeded resets: over many targets and
     steps (success or not), the step reward is compute_reward's, single and batched."""
-    env = make(env_id, observation="goal", reward_type=reward_type)
+    env = make(env_id, observation="goal", reward_type=reward_type, stop_speed=stop_speed)
     u = env.unwrapped
     rng = np.random.default_rng(7)
     ach, des, infos, rews = [], [], [], []
@@ -178,6 +179,46 @@ def test_success_steps_end_the_episode_after_k_successes_in_a_row(k):
         env.unwrapped.set_joint_state([0.3], [0.0])
         terms = [env.step(np.zeros(1))[2] for _ in range(k)]
         assert terms == [False] * (k - 1) + [True]
+
+
+@pytest.mark.parametrize("stop_speed", [0.05, 0.5])
+def test_stop_speed_success_needs_the_arm_stopped(stop_speed):
+    """With stop_speed a pass through the target at speed is no success, bonus or end;
+    arriving slowly (or at rest) is. ``info["speed"]`` is the largest |dq| / dq_max."""
+    kw = {"terminate_on_success": True, "success_bonus": 2.0, "effort_weight": 0.0}
+    free = make("SafeJoint/SingleJoint-v0", **kw)
+    env = make("SafeJoint/SingleJoint-v0", stop_speed=stop_speed, **kw)
+    dq_max = float(env.unwrapped.joint_limits.dq_max[0])
+    assert env.unwrapped.stop_speed == stop_speed and free.unwrapped.stop_speed is None
+    for e in (free, env):
+        e.reset(seed=0, options={"q0": [0.0], "dq0": [0.0], "target_q": [0.25]})
+    # 2 rad/s^2 from rest: the joint passes the target at step 5 with dq = 1 rad/s
+    for _ in range(5):
+        _, _, term_free, _, info_free = free.step(np.array([0.2]))
+        _, r, term, _, info = env.step(np.array([0.2]))
+    dq = float(env.unwrapped.data.qvel[0])
+    assert info["speed"] == pytest.approx(abs(dq) / dq_max, rel=1e-12)
+    assert info_free["is_success"] and term_free and info_free["reward_success"] == 2.0
+    moving = info["speed"] > stop_speed
+    assert info["is_success"] is not moving and term is not moving
+    assert info["reward_success"] == (0.0 if moving else 2.0)
+    assert r == info["reward_dist"] + info["reward_success"]
+    env.reset(seed=0, options={"q0": [0.3], "dq0": [0.0], "target_q": [0.3]})
+    _, _, term, _, info = env.step(np.zeros(1))  # at rest on the target
+    assert info["speed"] == 0.0 and info["is_success"] and term
+    # just above and just below the threshold, at the target
+    for speed, ok in ((stop_speed * 1.01, False), (stop_speed * 0.99, True)):
+        q0 = 0.3 - speed * dq_max * env.unwrapped.dt  # ends the step on the target
+        env.reset(seed=0, options={"q0": [q0], "dq0": [speed * dq_max], "target_q": [0.3]})
+        _, _, _, _, info = env.step(np.zeros(1))  # no acceleration: the speed is kept
+        assert info["distance"] < 1e-9 and np.isclose(info["speed"], speed, rtol=1e-12)
+        assert info["is_success"] is ok
+
+
+@pytest.mark.parametrize("bad", [0, -0.1, float("nan"), float("inf"), True, "0.1"])
+def test_stop_speed_must_be_a_positive_share(bad):
+    with pytest.raises(ValueError, match=r"stop_speed > 0 \(a share of dq_max\) or None"):
+        make("SafeJoint/SingleJoint-v0", stop_speed=bad)
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
