@@ -74,13 +74,15 @@ class ReachTask:
 
     Reward: ``reward_dist + reward_ctrl + reward_success``. ``"dense"``: ``reward_dist =
     -distance`` (m) and ``reward_success = success_bonus`` below ``success_threshold``;
-    ``"sparse"`` (panda-gym's): ``reward_dist = -1`` unless successful, ``reward_success =
+    ``"sparse"`` (panda-gym's): ``reward_dist = -1`` unless arrived (see below), ``reward_success =
     0``. ``reward_ctrl = -effort_weight * ||acc / ddq_max||^2``. ``terminate_on_success``
-    ends the episode after ``success_steps`` successful steps in a row.
+    ends the episode after ``success_steps`` arrivals in a row.
 
-    A step is successful when the distance is below ``success_threshold`` and, with
-    ``stop_speed``, the arm is also stopped: every joint's ``|dq| / dq_max`` (the step's
-    ``speed``, its largest) at most ``stop_speed``. None: the speed is not checked.
+    A step is successful (``is_success``) when the distance is below
+    ``success_threshold``. With ``stop_speed`` the task asks for more than passing: only
+    an *arrival*, a successful step with the arm stopped (every joint's ``|dq| / dq_max``,
+    the largest being the step's ``speed``, at most ``stop_speed``), earns the success
+    reward and counts toward ``success_steps``. None: every successful step is an arrival.
     """
 
     def __init__(
@@ -124,8 +126,8 @@ class ReachTask:
         self.ever_success = False
         self.streak = 0
 
-    def successful(self, d: Any, speed: Any) -> Any:
-        """Whether distances ``d`` (m) at speeds ``speed`` (largest ``|dq| / dq_max``) succeed."""
+    def arrived(self, d: Any, speed: Any) -> Any:
+        """Whether distances ``d`` (m) at speeds ``speed`` (largest ``|dq| / dq_max``) arrive."""
         success = d < self.success_threshold
         if self.stop_speed is None:
             return success
@@ -137,7 +139,7 @@ class ReachTask:
         One formula for the step and for `ReachEnv.goal_reward`; ``speed`` (the largest
         ``|dq| / dq_max``) matters only with ``stop_speed``.
         """
-        success = self.successful(d, speed)
+        success = self.arrived(d, speed)
         if self.reward_type == "dense":
             return -d, np.where(success, self.success_bonus, 0.0)
         return np.where(success, 0.0, -1.0), np.zeros_like(d)
@@ -148,10 +150,10 @@ class ReachTask:
         self.streak = 0
 
     def record(self, dist: float, speed: float) -> tuple[bool, bool]:
-        """``(success, done)`` for this step's distance ``dist`` (m) and ``speed``; counts the streak."""
-        success = bool(self.successful(dist, speed))
+        """``(success, done)`` for this step's ``dist`` (m) and ``speed``; counts arrivals."""
+        success = dist < self.success_threshold
         self.ever_success = self.ever_success or success
-        self.streak = self.streak + 1 if success else 0
+        self.streak = self.streak + 1 if self.arrived(dist, speed) else 0
         return success, self.terminate_on_success and self.streak >= self.success_steps
 
 

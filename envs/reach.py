@@ -164,9 +164,10 @@ class ReachEnv(MujocoEnv):
             ``terminate_on_success``: 1 ends it on arrival; more make the agent arrive
             and stay (a hold), since passing through the target does not end it.
         success_threshold: Distance counted as success, m.
-        stop_speed: With it, success also needs the arm stopped: every joint's ``|dq| /
-            dq_max`` at most ``stop_speed`` at the end of the step (``info["speed"]``
-            holds the largest). None (default): the speed is not checked.
+        stop_speed: With it, the success reward and the end of the episode need the
+            arm stopped at the target: every joint's ``|dq| / dq_max`` at most
+            ``stop_speed`` at the end of the step (``info["speed"]`` holds the largest).
+            ``is_success`` stays the distance test. None (default): no speed test.
         effort_weight: Weight of the effort term.
         success_bonus: Reward added on success (dense reward).
         distance_scale: Length, m, that the ``target - ee`` slice of the normalized
@@ -399,7 +400,7 @@ class ReachEnv(MujocoEnv):
 
     @property
     def stop_speed(self) -> float | None:
-        """Largest ``|dq| / dq_max`` of a successful step (None: not checked)."""
+        """Largest ``|dq| / dq_max`` of a rewarded, episode-ending success (None: any)."""
         return self._task.stop_speed
 
     @property
@@ -640,8 +641,8 @@ class ReachEnv(MujocoEnv):
             desired_goal: Targets, m, shape (..., 3).
             info: A step's ``info`` dict or an array/list of them (one per row); their
                 ``reward_ctrl`` (which does not depend on the goal) is added when present,
-                and with `stop_speed` their ``speed`` decides success with the distance
-                (a missing ``speed`` counts as stopped).
+                and with `stop_speed` their ``speed`` decides with the distance whether
+                the success reward is paid (a missing ``speed`` counts as stopped).
 
         Returns:
             The rewards, shape (...) (a float for single positions).

@@ -183,8 +183,9 @@ def test_success_steps_end_the_episode_after_k_successes_in_a_row(k):
 
 @pytest.mark.parametrize("stop_speed", [0.05, 0.5])
 def test_stop_speed_success_needs_the_arm_stopped(stop_speed):
-    """With stop_speed a pass through the target at speed is no success, bonus or end;
-    arriving slowly (or at rest) is. ``info["speed"]`` is the largest |dq| / dq_max."""
+    """With stop_speed a pass through the target at speed is a success (``is_success``,
+    the distance test) without the bonus or the end of the episode; arriving slowly (or
+    at rest) earns both. ``info["speed"]`` is the largest |dq| / dq_max."""
     kw = {"terminate_on_success": True, "success_bonus": 2.0, "effort_weight": 0.0}
     free = make("SafeJoint/SingleJoint-v0", **kw)
     env = make("SafeJoint/SingleJoint-v0", stop_speed=stop_speed, **kw)
@@ -200,7 +201,7 @@ def test_stop_speed_success_needs_the_arm_stopped(stop_speed):
     assert info["speed"] == pytest.approx(abs(dq) / dq_max, rel=1e-12)
     assert info_free["is_success"] and term_free and info_free["reward_success"] == 2.0
     moving = info["speed"] > stop_speed
-    assert info["is_success"] is not moving and term is not moving
+    assert info["is_success"] and term is not moving
     assert info["reward_success"] == (0.0 if moving else 2.0)
     assert r == info["reward_dist"] + info["reward_success"]
     env.reset(seed=0, options={"q0": [0.3], "dq0": [0.0], "target_q": [0.3]})
@@ -210,9 +211,9 @@ def test_stop_speed_success_needs_the_arm_stopped(stop_speed):
     for speed, ok in ((stop_speed * 1.01, False), (stop_speed * 0.99, True)):
         q0 = 0.3 - speed * dq_max * env.unwrapped.dt  # ends the step on the target
         env.reset(seed=0, options={"q0": [q0], "dq0": [speed * dq_max], "target_q": [0.3]})
-        _, _, _, _, info = env.step(np.zeros(1))  # no acceleration: the speed is kept
+        _, _, term, _, info = env.step(np.zeros(1))  # no acceleration: the speed is kept
         assert info["distance"] < 1e-9 and np.isclose(info["speed"], speed, rtol=1e-12)
-        assert info["is_success"] is ok
+        assert info["is_success"] and term is ok and info["reward_success"] == 2.0 * ok
 
 
 @pytest.mark.parametrize("bad", [0, -0.1, float("nan"), float("inf"), True, "0.1"])
