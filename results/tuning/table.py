@@ -10,7 +10,7 @@ import sys
 import yaml
 
 COLUMNS = (
-    "env", "seed", "steps", "episode ends", "stop speed", "success bonus", "effort weight",
+    "algo", "env", "seed", "steps", "episode ends", "stop speed", "success bonus", "effort weight",
     "shield projection / penalty", "reward", "success (own setting)",
     "hold: success at the final step", "hold: within 5 cm at some step",
     "episodes with a violation", "adversarial success", "adversarial violations", "run",
@@ -25,10 +25,11 @@ def row(run: pathlib.Path) -> list[str]:
     ends = "no"
     if kw.get("terminate_on_success"):
         k = kw.get("success_steps", 1)
-        ends = "at the first arrival" if k == 1 else f"after {k} arrivals in a row"
+        what = "arrival" if kw.get("stop_speed") else "success"
+        ends = f"at the first {what}" if k == 1 else f"after {k} in a row ({what})"
     own = m["eval"]["success_rate"] if kw.get("terminate_on_success") else "-"
     return [
-        c["env_id"].split("/")[-1], str(c["seed"]), str(c["n_timesteps"]), ends,
+        c["algo"], c["env_id"].split("/")[-1], str(c["seed"]), str(c["n_timesteps"]), ends,
         str(kw.get("stop_speed", "-")), str(kw.get("success_bonus", 1.0)),
         str(kw.get("effort_weight", 0.01)),
         f"{c['shield_projection']} / {c['shield_intervention_penalty']}",

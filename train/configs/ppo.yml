@@ -50,12 +50,18 @@ SafeJoint/SingleJoint-v0:
 # 150 ended with joint 2 or 3 within 1 % of its range from a limit); with the term, seeds
 # 0 / 1 / 2 reach 0.98 / 1.00 / 0.98 instead of 0.94 / 1.00 / 0.90 at 400k steps (the
 # full sweep at c6aa2ff); nominal, seed 2: 0.98 against 0.94.
+# The episode ends at the first *arrival*, the target reached with every joint below
+# stop_speed x dq_max (docs/tasks.md), so that the agents stop at the target instead of
+# flying through it (issue 24; results/tuning/hold_target.md). Robust shield, tuning
+# seeds 0 / 1 / 2, 50 episodes: success 0.96 / 0.98 / 0.96, held to the final step of an
+# episode that does not end on success 0.96 / 0.94 / 0.90; with the first success ending
+# the episode (no stop_speed) test seed 100 held 0.88.
 SafeJoint/PlanarReach-v0:
   <<: *reach
   n_timesteps: 400000
   shield_projection: scale
   shield_intervention_penalty: 0.2
-  env_kwargs: {terminate_on_success: true, distance_scale: 0.1}
+  env_kwargs: {terminate_on_success: true, stop_speed: 0.1, distance_scale: 0.1}
 
 # PandaReach: the action is a joint-velocity target (action_mode joint_velocity, tracked
 # by acc = ddq_max (action - dq / dq_max) before the shield; docs/tasks.md), and the
@@ -64,8 +70,18 @@ SafeJoint/PlanarReach-v0:
 # scale, 80 % training success after 67k / 59k steps; in metres 0.94 / 0.78 (results/full
 # at 22bcf1a), 80 % after 169k / 157k. Training success at 300k steps 0.98 / 0.95 (0.95 /
 # 0.96 at 250k), hence 300k.
+# Arrival, as for PlanarReach, with stop_speed 0.3: PPO's exploration noise on the
+# velocity targets keeps the joints above 0.1 dq_max (training success 0.03 after 256k
+# steps with 0.1). Robust shield, seeds 0 / 1 / 2: success 0.94 / 0.98 / 0.98, hold 0.66 /
+# 0.92 / 0.88; the first success ending the episode held 0.54 on test seed 100. Training
+# without the termination held 0.74-0.92 (no variant reached 0.90 on all three seeds:
+# 15 % of the episodes drove several joints into their limits far from the target).
 SafeJoint/PandaReach-v0:
   <<: *reach
   n_timesteps: 300000
   policy_kwargs: {net_arch: [128, 128]}
-  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity, distance_scale: 0.1}
+  env_kwargs:
+    terminate_on_success: true
+    stop_speed: 0.3
+    action_mode: joint_velocity
+    distance_scale: 0.1

@@ -51,10 +51,14 @@ small: &small
 # input of 0.1 among inputs of order 1). In units of 10 cm: seeds 11 / 12 / 13 reach
 # 0.99 / 1.00 / 0.97 on 300 episodes (0.72 / 0.92 / - in metres), 80 % training success
 # after 19k-20k steps instead of 28k-34k (docs/tasks.md, "A weak seed").
+#
+# stop_speed 0.1: the episode ends at the first arrival, as in ppo.yml (docs/tasks.md).
+# Robust shield, seed 0: success 0.98, held to the final step of an episode that does not
+# end on success 0.96; 1.00 and 0.82 with the first success ending the episode.
 SafeJoint/PlanarReach-v0:
   <<: *small
   n_timesteps: 60000
-  env_kwargs: {terminate_on_success: true, success_bonus: 5.0, distance_scale: 0.1}
+  env_kwargs: {terminate_on_success: true, stop_speed: 0.1, success_bonus: 5.0, distance_scale: 0.1}
 
 # PandaReach with joint-velocity targets (as in ppo.yml) and the target - ee observation
 # in units of 10 cm (distance_scale 0.1; in metres a 5 cm miss is an input of 0.05, and
@@ -62,7 +66,15 @@ SafeJoint/PlanarReach-v0:
 # 100k steps, seeds 0 / 1 / 2: 0.98 / 0.86 / 0.94 success with it (tuning runs, 50
 # evaluation episodes each), 0.78 / 0.88 / 0.70 in metres (results/full at 30c6fc6); 80 %
 # training success after 42k-49k steps instead of 75k-94k.
+#
+# stop_speed 0.3, as in ppo.yml (the first arrival ends the episode). Robust shield, seed
+# 0: success 0.90, held to the final step 0.76, adversarial 0.88; with the first success
+# ending the episode 0.94, 0.62 and 0.86.
 SafeJoint/PandaReach-v0:
   <<: *small
   n_timesteps: 100000
-  env_kwargs: {terminate_on_success: true, action_mode: joint_velocity, distance_scale: 0.1}
+  env_kwargs:
+    terminate_on_success: true
+    stop_speed: 0.3
+    action_mode: joint_velocity
+    distance_scale: 0.1
