@@ -12,7 +12,7 @@ from safe_joint_env.wrappers.monitor import EPISODE_KEYS
 
 #: The envs' own task keys (reward terms, success), documented in docs/tasks.md.
 TASK_KEYS = {"distance", "is_success", "is_success_any", "reward_ctrl", "reward_dist",
-             "reward_success", "q_zoh_error"}  # fmt: skip
+             "reward_success", "q_zoh_error", "speed"}  # fmt: skip
 DOCUMENTED = set().union(
     *(
         c.__annotations__
