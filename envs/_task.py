@@ -7,6 +7,7 @@ Independent of how the arm moves (``envs/_dynamics.py``) and of what the action 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
@@ -59,6 +60,23 @@ def distance(a: ArrayLike, b: ArrayLike) -> Any:
     return np.sqrt(total)
 
 
+def has_term(info: Any, key: str) -> bool:
+    """Whether ``info`` (one dict, or an array/list of them) has ``key`` in every dict."""
+    if info is None:
+        return False
+    if isinstance(info, Mapping):
+        return key in info
+    infos = np.asarray(info, dtype=object).ravel()
+    return all(isinstance(i, Mapping) and key in i for i in infos)
+
+
+def describe_info(info: Any) -> str:
+    """A short description of ``info`` for error messages."""
+    if info is None or isinstance(info, Mapping):
+        return repr(info) if info is None else f"a dict with keys {sorted(info)}"
+    return f"{np.asarray(info, dtype=object).size} infos, some without it"
+
+
 def info_term(info: Any, key: str, shape: tuple[int, ...]) -> Any:
     """``info[key]`` for one info dict, or the array of them for an array/list of dicts."""
     if info is None:
@@ -108,8 +126,8 @@ class ReachTask:
         ):
             raise ValueError(f"Expected success_steps to be an integer >= 1, got {success_steps!r}")
         if stop_speed is not None and not (
-            isinstance(stop_speed, (int, float, np.floating))
-            and not isinstance(stop_speed, bool)
+            isinstance(stop_speed, numbers.Real)
+            and not isinstance(stop_speed, (bool, np.bool_))
             and np.isfinite(stop_speed)
             and stop_speed > 0
         ):

@@ -158,9 +158,10 @@ class ReachEnv(MujocoEnv):
             fraction of their range (at most 0.8, which keeps them out of the bands).
         min_target_height: Lowest accepted target height (world z, m), or None.
         reject_self_collision: Redraw targets in self-collision.
-        terminate_on_success: End the episode at the first successful step (with
-            ``success_steps``, after that many successful steps in a row).
-        success_steps: Consecutive successful steps that end the episode when
+        terminate_on_success: End the episode at the first arrival (with
+            ``success_steps``, after that many in a row). An arrival is a successful
+            step, with ``stop_speed`` one with the arm stopped.
+        success_steps: Consecutive arrivals that end the episode when
             ``terminate_on_success``: 1 ends it on arrival; more make the agent arrive
             and stay (a hold), since passing through the target does not end it.
         success_threshold: Distance counted as success, m.
@@ -168,8 +169,9 @@ class ReachEnv(MujocoEnv):
             arm stopped at the target: every joint's ``|dq| / dq_max`` at most
             ``stop_speed`` at the end of the step (``info["speed"]`` holds the largest).
             ``is_success`` stays the distance test. None (default): no speed test.
+            HER needs ``HerReplayBuffer(copy_info_dict=True)`` with it (`goal_reward`).
         effort_weight: Weight of the effort term.
-        success_bonus: Reward added on success (dense reward).
+        success_bonus: Reward added on each arrival (dense reward).
         distance_scale: Length, m, that the ``target - ee`` slice of the normalized
             observation is divided by (1.0: metres). A smaller one magnifies the last
             centimetres of a reach (see docs/tasks.md).
@@ -385,17 +387,17 @@ class ReachEnv(MujocoEnv):
 
     @property
     def success_bonus(self) -> float:
-        """Reward added on success (dense reward)."""
+        """Reward added on each arrival (dense reward)."""
         return self._task.success_bonus
 
     @property
     def terminate_on_success(self) -> bool:
-        """Whether the episode ends after `success_steps` successful steps in a row."""
+        """Whether the episode ends after `success_steps` arrivals in a row."""
         return self._task.terminate_on_success
 
     @property
     def success_steps(self) -> int:
-        """Consecutive successful steps that end the episode when `terminate_on_success`."""
+        """Consecutive arrivals that end the episode when `terminate_on_success`."""
         return self._task.success_steps
 
     @property
@@ -642,12 +644,22 @@ class ReachEnv(MujocoEnv):
             info: A step's ``info`` dict or an array/list of them (one per row); their
                 ``reward_ctrl`` (which does not depend on the goal) is added when present,
                 and with `stop_speed` their ``speed`` decides with the distance whether
-                the success reward is paid (a missing ``speed`` counts as stopped).
+                the success reward is paid.
+
+        Raises:
+            ValueError: With `stop_speed`, an ``info`` without ``speed`` (SB3's
+                ``HerReplayBuffer`` passes empty ones unless ``copy_info_dict=True``).
 
         Returns:
             The rewards, shape (...) (a float for single positions).
         """
         d = _task.distance(achieved_goal, desired_goal)
+        if self._task.stop_speed is not None and not _task.has_term(info, "speed"):
+            raise ValueError(
+                "Expected info with 'speed' (the reward depends on it with stop_speed="
+                f"{self._task.stop_speed:g}), got {_task.describe_info(info)}; with HER use "
+                "HerReplayBuffer(copy_info_dict=True)"
+            )
         speed = _task.info_term(info, "speed", np.shape(d))
         r_dist, r_succ = self._task.goal_terms(d, speed)
         return r_dist + r_succ + _task.info_term(info, "reward_ctrl", np.shape(d))
@@ -737,7 +749,7 @@ class ReachEnv(MujocoEnv):
         obs = self._get_obs()
         task = self._task
         dist = float(_task.distance(self.data.site_xpos[self._ee_site], self._target))
-        speed = float(np.max(np.abs(self.data.qvel[self._vi] * self._inv_dq)))
+        speed = float(np.max(np.abs(self.data.qvel[self._vi]) / self.joint_limits.dq_max))
         r_dist, r_succ = (float(x) for x in task.goal_terms(dist, speed))
         # np.errstate costs more than the rest of this; a quiet action cannot overflow here
         with contextlib.nullcontext() if quiet else np.errstate(over="ignore"):

@@ -53,7 +53,8 @@ class TorchReachEnv(TorchDoubleIntegratorEnv):
             whole range).
         init_speed: Start velocities scaled by this (1: any viable velocity).
         terminate_on_success: End the episode (``terminated``) on the first step within
-            ``success_radius``, as panda-gym and PandaReach-v0's PPO setting.
+            ``success_radius``, as panda-gym (PandaReach-v0's training configs end
+            at the first arrival, with ``stop_speed``).
         **kwargs: `TorchDoubleIntegratorEnv`'s (``max_episode_steps``, ``w_max``,
             ``disturbance``, ``device``, ``dtype``, ``seed``, ``tol``).
     """

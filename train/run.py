@@ -725,7 +725,7 @@ def evaluate_model(
 
 #: The evaluations of a trained agent, each on the same episodes (``metrics.json`` keys):
 #: ``eval`` the run's own setting; ``eval_hold`` without ending the episode at the first
-#: success, so ``success_rate`` (at the final step) says whether the arm stays at the
+#: success (arrival), so ``success_rate`` (at the final step) says whether the arm stays at the
 #: target; ``eval_adversarial`` under the adversarial disturbance of the same size.
 EVALUATIONS = ("eval", "eval_hold", "eval_adversarial")
 

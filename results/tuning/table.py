@@ -11,10 +11,16 @@ import yaml
 
 COLUMNS = (
     "algo", "env", "seed", "steps", "episode ends", "stop speed", "success bonus", "effort weight",
-    "shield projection / penalty", "reward", "success (own setting)",
+    "shield projection / penalty", "other overrides", "reward", "success (own setting)",
     "hold: success at the final step", "hold: within 5 cm at some step",
     "episodes with a violation", "adversarial success", "adversarial violations", "run",
 )  # fmt: skip
+
+
+def overrides(hyperparams: dict) -> str:
+    """The CLI's hyperparameter overrides other than the shield's, as ``k=v`` (or ``-``)."""
+    keep = {k: v for k, v in hyperparams.items() if not k.startswith("shield_")}
+    return ", ".join(f"{k}={v}" for k, v in sorted(keep.items())) or "-"
 
 
 def row(run: pathlib.Path) -> list[str]:
@@ -30,9 +36,10 @@ def row(run: pathlib.Path) -> list[str]:
     own = m["eval"]["success_rate"] if kw.get("terminate_on_success") else "-"
     return [
         c["algo"], c["env_id"].split("/")[-1], str(c["seed"]), str(c["n_timesteps"]), ends,
-        str(kw.get("stop_speed", "-")), str(kw.get("success_bonus", 1.0)),
+        str(kw.get("stop_speed", "-")), f"{float(kw.get('success_bonus', 1.0)):g}",
         str(kw.get("effort_weight", 0.01)),
         f"{c['shield_projection']} / {c['shield_intervention_penalty']}",
+        overrides(c["hyperparams"]),
         kw.get("reward_type", "dense"), str(own),
         str(m["eval_hold"]["success_rate"]), str(m["eval_hold"]["success_any_rate"]),
         str(m["eval"]["violation_episode_rate"]),

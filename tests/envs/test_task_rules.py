@@ -1,4 +1,4 @@
-"""`ReachTask`'s rules as a property: success, arrival, the streak and the end, any inputs."""
+"""`ReachTask`'s rules as a property: success, arrival, the streak and the end."""
 
 import numpy as np
 from hypothesis import given, settings
@@ -6,7 +6,10 @@ from hypothesis import strategies as st
 from safe_joint_env.envs._task import ReachTask
 
 finite = st.floats(0.0, 10.0, allow_subnormal=True)
-steps = st.lists(st.tuples(finite, finite), min_size=1, max_size=40)
+#: speeds and distances exactly at the thresholds too (the tests are < and <=)
+steps = st.lists(
+    st.tuples(finite | st.just("threshold"), finite | st.just("stop")), min_size=1, max_size=40
+)
 
 
 @settings(max_examples=300, deadline=None)
@@ -28,6 +31,8 @@ def test_success_is_the_distance_and_only_arrivals_pay_and_end(
     task = ReachTask(reward_type, threshold, 0.01, bonus, terminate, k, stop_speed)
     task.start()
     streak, ever = 0, False
+    stop = 1.0 if stop_speed is None else stop_speed
+    steps = [(threshold if d == "threshold" else d, stop if v == "stop" else v) for d, v in steps]
     for d, speed in steps:
         success, done = task.record(d, speed)
         arrived = d < threshold and (stop_speed is None or speed <= stop_speed)

@@ -117,6 +117,43 @@ def test_step_reward_equals_compute_reward_bitwise(env_id, reward_type, stop_spe
     batch = u.compute_reward(np.array(ach), np.array(des), np.array(infos, dtype=object))
     np.testing.assert_array_equal(batch, rews)
     assert any(i["is_success"] for i in infos) and not all(i["is_success"] for i in infos)
+    if stop_speed is not None:  # both kinds of success: stopped (an arrival) and moving
+        stopped = [i["speed"] <= stop_speed for i in infos if i["is_success"]]
+        assert any(stopped) and not all(stopped)
+
+
+@pytest.mark.parametrize("observation", ["goal", "normalized"])
+def test_goal_reward_needs_the_speed_with_stop_speed(observation):
+    """HER's buffer passes empty infos unless copy_info_dict=True: with stop_speed the
+    reward cannot be computed without ``speed``, so it raises instead of paying a bonus
+    to moving arms; without stop_speed empty infos are fine."""
+    env = make("SafeJoint/PlanarReach-v0", observation=observation, stop_speed=0.1)
+    u = env.unwrapped
+    goals = np.zeros((2, 3))
+    for info in ({}, None, [{}, {}], [{"speed": 0.0}, {}]):
+        with pytest.raises(ValueError, match=r"Expected info with 'speed'.*copy_info_dict=True"):
+            u.goal_reward(goals, goals, info)
+    r = u.goal_reward(goals, goals, [{"speed": 0.0}, {"speed": 0.2}])
+    np.testing.assert_array_equal(r, [u.success_bonus, 0.0])
+    free = make("SafeJoint/PlanarReach-v0", observation=observation).unwrapped
+    np.testing.assert_array_equal(free.goal_reward(goals, goals, {}), [1.0, 1.0])
+
+
+def test_stop_speed_takes_the_fastest_joint():
+    """Any one joint above stop_speed (not only the first) keeps the step from arriving."""
+    env = make("SafeJoint/PlanarReach-v0", terminate_on_success=True, stop_speed=0.1)
+    u = env.unwrapped
+    _, info0 = env.reset(seed=1)
+    target = info0["target_q"]
+    dq_max = u.joint_limits.dq_max
+    for j in range(u.n_joints):
+        dq0 = np.zeros(u.n_joints)
+        dq0[j] = 0.11 * dq_max[j]
+        q0 = target - dq0 * u.dt  # ends the step on the target, joint j still moving
+        env.reset(seed=1, options={"q0": q0, "dq0": dq0, "target_q": target})
+        _, _, term, _, info = env.step(np.zeros(u.n_joints))
+        assert info["is_success"] and not term and info["reward_success"] == 0.0
+        assert info["speed"] == pytest.approx(0.11, rel=1e-12)
 
 
 def test_sparse_reward_is_panda_gym_convention():
@@ -216,10 +253,17 @@ def test_stop_speed_success_needs_the_arm_stopped(stop_speed):
         assert info["is_success"] and term is ok and info["reward_success"] == 2.0 * ok
 
 
-@pytest.mark.parametrize("bad", [0, -0.1, float("nan"), float("inf"), True, "0.1"])
+@pytest.mark.parametrize(
+    "bad", [0, -0.1, float("nan"), float("inf"), True, np.bool_(True), "0.1", np.array(0.1)]
+)
 def test_stop_speed_must_be_a_positive_share(bad):
     with pytest.raises(ValueError, match=r"stop_speed > 0 \(a share of dq_max\) or None"):
         make("SafeJoint/SingleJoint-v0", stop_speed=bad)
+
+
+@pytest.mark.parametrize("good", [1, np.int64(1), np.float32(0.25), 0.1])
+def test_stop_speed_takes_any_real_number(good):
+    assert make("SafeJoint/SingleJoint-v0", stop_speed=good).unwrapped.stop_speed == float(good)
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])

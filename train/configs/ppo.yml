@@ -4,7 +4,8 @@
 #
 # The SafeJoint entries are tuned for the reaching tasks (docs/tasks.md, docs/training.md):
 # 16 envs x 128 steps per update, learning rate 1e-3, gamma 0.98, and the episode ends at
-# the first success (env_kwargs terminate_on_success, panda-gym's convention). The
+# the first success (env_kwargs terminate_on_success, panda-gym's convention; PlanarReach
+# and PandaReach at the first arrival, with stop_speed, below). The
 # observation is scaled in the env, so no VecNormalize; max_grad_norm 10 because with
 # SB3's 0.5 the value loss's gradient dominates the shared clip (issue 10's review).
 # Measured with the robust shield, uniform disturbance, seed 0, 50 evaluation episodes
@@ -71,11 +72,12 @@ SafeJoint/PlanarReach-v0:
 # at 22bcf1a), 80 % after 169k / 157k. Training success at 300k steps 0.98 / 0.95 (0.95 /
 # 0.96 at 250k), hence 300k.
 # Arrival, as for PlanarReach, with stop_speed 0.3: PPO's exploration noise on the
-# velocity targets keeps the joints above 0.1 dq_max (training success 0.03 after 256k
-# steps with 0.1). Robust shield, seeds 0 / 1 / 2: success 0.94 / 0.98 / 0.98, hold 0.66 /
+# velocity targets keeps the joints above 0.1 dq_max (with 0.1, 0.06 of the training
+# episodes ended in an arrival after 300k steps). Robust shield, seeds 0 / 1 / 2: success 0.94 / 0.98 / 0.98, hold 0.66 /
 # 0.92 / 0.88; the first success ending the episode held 0.54 on test seed 100. Training
-# without the termination held 0.74-0.92 (no variant reached 0.90 on all three seeds:
-# 15 % of the episodes drove several joints into their limits far from the target).
+# without the termination held 0.70-0.92 (no variant reached 0.90 on every tuning seed it
+# ran: seed 2 with bonus 5 failed 12 of 50 episodes, all ending 0.3-1.4 m from the
+# target, 9 with several joints driven into their limits).
 SafeJoint/PandaReach-v0:
   <<: *reach
   n_timesteps: 300000

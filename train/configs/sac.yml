@@ -1,7 +1,8 @@
 # SAC hyperparameters keyed by env id (see ppo.yml).
 #
 # The SafeJoint entries end the episode at the first success (env_kwargs
-# terminate_on_success, panda-gym's convention), as ppo.yml does. Measured while tuning
+# terminate_on_success, panda-gym's convention), as ppo.yml does; PlanarReach and
+# PandaReach at the first arrival (stop_speed, below). Measured while tuning
 # (robust shield, uniform disturbance, seed 0, 50 evaluation episodes): PlanarReach 20k
 # steps 0.84 success; without the termination 0.70 at the final step / 0.90 at any step,
 # with HER on the goal observation (observation: goal, MultiInputPolicy,
