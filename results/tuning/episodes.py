@@ -13,32 +13,31 @@ import pathlib
 import sys
 
 import numpy as np
-import yaml
+from safe_joint_env.train.cli import read_run_config
+from safe_joint_env.train.config import default_policy, shield_settings
+from safe_joint_env.train.model_io import load_model
 from safe_joint_env.train.run import EnvSetting, make_env_fn
 from safe_joint_env.train.seeds import eval_seed
-from stable_baselines3 import PPO, SAC
-
-from safe_joint_env.wrappers.settings import ShieldConfig
 
 
 def main() -> None:
     """Play the episodes and print the lines."""
-    run = sys.argv[1]
+    model_path = pathlib.Path(sys.argv[1], "model.zip")
     episodes = int(sys.argv[2]) if len(sys.argv) > 2 else 50
-    cfg = yaml.safe_load(pathlib.Path(run, "config.yaml").read_text())
+    cfg = read_run_config(model_path)
     first = eval_seed(int(sys.argv[3]) if len(sys.argv) > 3 else cfg["seed"])
     kw = {**cfg["env_kwargs"], "terminate_on_success": False}
-    shield = ShieldConfig(
-        info="lean",
-        projection=cfg["shield_projection"],
-        intervention_penalty=cfg["shield_intervention_penalty"],
-    )
+    shield = shield_settings(cfg["shield_projection"], cfg["shield_intervention_penalty"])
     setting = EnvSetting(
         cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"], cfg["dynamics"], kw,
         settings=shield,
     )  # fmt: skip
-    model = {"ppo": PPO, "sac": SAC}[cfg["algo"]].load(f"{run}/model.zip", device="cpu")
     env = make_env_fn(setting)()
+    model = load_model(  # not SB3's load: it would unpickle the file's data
+        model_path, cfg["algo"], env, env_id=cfg["env_id"],
+        policy=cfg.get("policy") or default_policy(env.observation_space),
+        policy_kwargs=(cfg.get("algo_kwargs") or {}).get("policy_kwargs"),
+    )  # fmt: skip
     u = env.unwrapped
     lim = u.joint_limits
     for ep in range(episodes):
