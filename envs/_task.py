@@ -72,8 +72,10 @@ def has_term(info: Any, key: str) -> bool:
 
 def describe_info(info: Any) -> str:
     """A short description of ``info`` for error messages."""
-    if info is None or isinstance(info, Mapping):
-        return repr(info) if info is None else f"a dict with keys {sorted(info)}"
+    if info is None:
+        return "None"
+    if isinstance(info, Mapping):
+        return f"a dict with keys {sorted(info)}"
     return f"{np.asarray(info, dtype=object).size} infos, some without it"
 
 
@@ -91,8 +93,8 @@ class ReachTask:
     """Reward and success of a reach; also counts the episode's successes.
 
     Reward: ``reward_dist + reward_ctrl + reward_success``. ``"dense"``: ``reward_dist =
-    -distance`` (m) and ``reward_success = success_bonus`` below ``success_threshold``;
-    ``"sparse"`` (panda-gym's): ``reward_dist = -1`` unless arrived (see below), ``reward_success =
+    -distance`` (m) and ``reward_success = success_bonus`` on arrivals (see below);
+    ``"sparse"`` (panda-gym's): ``reward_dist = -1`` unless arrived, ``reward_success =
     0``. ``reward_ctrl = -effort_weight * ||acc / ddq_max||^2``. ``terminate_on_success``
     ends the episode after ``success_steps`` arrivals in a row.
 

@@ -64,7 +64,8 @@ _Q_CAP = 2.0**100
 class ScreenParams(NamedTuple):
     """float32 columns ``(n, 1)``: ``up`` (upper side), ``dn`` (mirrored lower side), shared.
 
-    `tiled` turns them into rows ``(width,)``. ``s`` holds scalar float32 values as Python floats (they convert exactly).
+    `tiled` turns them into rows ``(width,)``. ``s`` holds scalar float32 values as Python
+    floats (they convert exactly).
     """
 
     up: dict[str, torch.Tensor]
