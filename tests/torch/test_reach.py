@@ -86,12 +86,17 @@ def test_reach_env_resets_from_the_pool_with_matching_ee():
     env = make_torch_panda_reach(64, seed=0, pool_size=512, max_episode_steps=3)
     env.reset(seed=0)
     ended = torch.zeros(64, dtype=torch.bool)
+    since = torch.zeros(64, dtype=env.steps.dtype)  # steps since each env's last reset
+    gen = torch.Generator().manual_seed(0)
     for _ in range(3):
-        obs, _, term, trunc, _ = env.step(torch.rand(64, 7) * 2 - 1)
-        ended |= term | trunc
+        obs, _, term, trunc, _ = env.step(torch.rand(64, 7, generator=gen) * 2 - 1)
+        done = term | trunc
+        ended |= done
+        since = torch.where(done, 0, since + 1)
     assert bool(ended.all()) and bool(trunc.any())
     torch.testing.assert_close(obs[:, 14:17], env.chain.position(env.q))  # fresh episodes
-    assert int(env.steps.max()) == 0
+    # an env that ended (a success before the time limit too) starts again from step 0
+    torch.testing.assert_close(env.steps, since, rtol=0, atol=0)
     # targets are reachable: the FK of a configuration inside the ranges
     assert bool(torch.isin(env.target[:, 0], env._pool_target[:, 0]).all())
 
