@@ -480,7 +480,7 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
     packages = tuple(args.gym_packages or ())
     for env_id in envs:
         check_env_id(env_id, packages)
-    from safe_joint_env.train.compare import Sweep, plot, run_sweep, write_tables
+    from safe_joint_env.train.compare import Sweep, plot, run_sweep, write_headline, write_tables
     from safe_joint_env.train.run import preflight
 
     sweep = Sweep(
@@ -510,7 +510,7 @@ def cmd_compare(args: argparse.Namespace, command: str) -> int:
     results = run_sweep(sweep, out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                         hyperparams_file=args.hyperparams_file, command=command,
                         progress=not args.no_progress)  # fmt: skip
-    tables = write_tables(out, configs)  # only this sweep's runs count
+    tables = (*write_tables(out, configs), write_headline(out, configs))  # this sweep's runs
     figures = plot(out, configs)
     failed = [r for r in results if r["status"] == "failed"]
     print(tables[2].read_text())

@@ -33,7 +33,17 @@ from safe_joint_env.train.run import (
     write_json_atomic,
 )
 
-__all__ = ["PRESETS", "Sweep", "collect", "plot", "run_sweep", "summarize"]
+__all__ = [
+    "PRESETS",
+    "Sweep",
+    "collect",
+    "headline",
+    "plot",
+    "run_sweep",
+    "summarize",
+    "write_headline",
+    "write_tables",
+]
 
 
 @dataclasses.dataclass
@@ -468,6 +478,96 @@ def write_tables(
         )
     write_text_atomic(paths[2], "\n".join(lines) + "\n")
     return paths
+
+
+#: The settings without a shield: what the robust shield's success is compared with.
+UNSHIELDED = ("none", "endstops", "penalty", "lagrangian")
+HEADLINE_FILE = "headline.md"
+
+
+def headline(rows: Sequence[dict[str, Any]]) -> str:
+    """The README's table of a sweep's rows (`collect`): markdown text, two tables.
+
+    The first has one line per algo, env and shield: success at the final step
+    (episodes end at the first arrival), held to the final step (episodes that do not
+    end on success), and under the adversarial disturbance, each as mean ± sample std
+    over seeds with the lowest seed in brackets; the share of episodes with a violation
+    (uniform, adversarial disturbance), position and velocity violating steps per
+    episode, and violating training steps. The second compares, per algo and env, the
+    robust shield's success with the best unshielded setting's (`UNSHIELDED`, by mean),
+    seed by seed.
+    """
+    summary = summarize(rows)
+
+    def cell(r: dict[str, Any], m: str) -> str:
+        mean, std, low = r[m + "_mean"], r[m + "_std"], r[m + "_min"]
+        if not np.isfinite(mean):
+            return "n/a"
+        spread = f" ± {_std_text(std, '.2f')}" if r["seeds"] > 1 else ""
+        return f"{mean:.2f}{spread} ({low:.2f})"
+
+    head = (
+        "| algo | env | shield | seeds | success (lowest seed) | hold: success at the final "
+        "step | adversarial: success | episodes with a violation: uniform / adversarial "
+        "| position / velocity violating steps per episode (uniform) | training violation steps |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in summary:
+        shield = f"**{r['shield']}**" if r["shield"] == "robust" else r["shield"]
+        viol = " / ".join(
+            _num(r[f"eval_{k}violation_episode_rate_mean"], ".2f") for k in ("", "adversarial_")
+        )
+        steps = " / ".join(
+            _num(r[f"eval_violations_{k}_per_episode_mean"], ".1f")
+            for k in ("position", "velocity")
+        )
+        lines.append(
+            f"| {r['algo'].upper()} | {r['env_id'].split('/')[-1]} | {shield} | {r['seeds']} "
+            f"| {cell(r, 'eval_success_rate')} | {cell(r, 'eval_hold_success_rate')} "
+            f"| {cell(r, 'eval_adversarial_success_rate')} | {viol} | {steps} "
+            f"| {_num(r['train_cumulative_violation_steps_mean'], '.0f')} |"
+        )
+    lines += [
+        "",
+        "| algo | env | robust: success per seed | mean | best unshielded | its mean "
+        "| robust - best | robust: violating episodes (all evaluations) and training steps |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for algo, env_id in sorted({(r["algo"], r["env_id"]) for r in summary}):
+        cells = {r["shield"]: r for r in summary if (r["algo"], r["env_id"]) == (algo, env_id)}
+        robust = cells.get("robust")
+        others = [cells[s] for s in UNSHIELDED if s in cells]
+        if robust is None or not others:
+            continue
+        best = max(others, key=lambda r: r["eval_success_rate_mean"])
+        runs = sorted(
+            (r for r in rows if (r["algo"], r["env_id"], r["shield"]) == (algo, env_id, "robust")),
+            key=lambda r: r["seed"],
+        )
+        per_seed = ", ".join(f"{r['eval_success_rate']:.2f} (s{r['seed']})" for r in runs)
+        bad_eps = sum(
+            r.get(f"{key}_violation_episode_rate", 0.0) * r.get(f"{key}_episodes", 0)
+            for r in runs
+            for key in EVALUATIONS
+        )
+        train_steps = sum(r["train_cumulative_violation_steps"] for r in runs)
+        gap = robust["eval_success_rate_mean"] - best["eval_success_rate_mean"]
+        lines.append(
+            f"| {algo.upper()} | {env_id.split('/')[-1]} | {per_seed} "
+            f"| {robust['eval_success_rate_mean']:.3f} | {best['shield']} "
+            f"| {best['eval_success_rate_mean']:.3f} | {gap:+.3f} "
+            f"| {bad_eps:.0f} / {train_steps:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_headline(
+    out: str | os.PathLike[str], planned: Sequence[RunConfig] | None = None
+) -> pathlib.Path:
+    """`headline` of the runs under ``out`` (``planned``: see `collect`) to ``headline.md``."""
+    path = pathlib.Path(out) / HEADLINE_FILE
+    write_text_atomic(path, headline(collect(out, planned)))
+    return path
 
 
 def _reached(r: dict[str, Any]) -> str:

@@ -202,3 +202,36 @@ def test_compare_counts_only_its_own_runs_and_never_a_seed_twice(tmp_path):
     assert sorted(r["seed"] for r in rows) == [0, 1, 7]
     _, summary, _ = write_tables(tmp_path, planned)
     assert "robust" in summary.read_text()
+
+
+def evaluated(shield, seed, success, hold, adversarial, viol=0.0, episodes=50):
+    rec = record(shield, seed, viol)
+    rec["eval"].update(success_rate=success, episodes=episodes)
+    for key, rate in (("eval_hold", hold), ("eval_adversarial", adversarial)):
+        rec[key] = {**rec["eval"], "success_rate": rate, "violation_episode_rate": 2 * viol}
+    return rec
+
+
+def test_headline_gives_spread_lowest_seed_and_the_best_unshielded(tmp_path):
+    from safe_joint_env.train.compare import HEADLINE_FILE, write_headline
+
+    for shield, seed, s, h, a, v in (
+        ("robust", 101, 0.80, 0.70, 0.75, 0.0),
+        ("robust", 100, 1.00, 0.90, 0.95, 0.02),  # one violating episode of 50, x3 evaluations
+        ("none", 100, 0.96, 0.50, 0.90, 0.5),
+        ("none", 101, 0.94, 0.40, 0.80, 0.5),
+        ("penalty", 100, 0.97, 0.60, 0.70, 0.3),  # the best unshielded mean on one seed
+        ("nominal", 100, 0.99, 0.99, 0.99, 0.1),  # shielded: not a baseline of the gap
+    ):
+        write(tmp_path, f"{shield}_{seed}", json.dumps(evaluated(shield, seed, s, h, a, v)))
+    path = write_headline(tmp_path)
+    assert path.name == HEADLINE_FILE
+    text = path.read_text()
+    robust = next(line for line in text.splitlines() if "| **robust** |" in line)
+    assert "| 2 | 0.90 ± 0.14 (0.80) | 0.80 ± 0.14 (0.70) | 0.85 ± 0.14 (0.75) |" in robust
+    assert "| 0.01 / 0.02 |" in robust  # violating episode shares: uniform / adversarial
+    penalty = next(line for line in text.splitlines() if "| penalty |" in line)
+    assert "| 1 | 0.97 (0.97) | 0.60 (0.60) |" in penalty  # one seed: no spread
+    gap = text.splitlines()[-1]
+    assert gap.startswith("| PPO | SingleJoint-v0 | 1.00 (s100), 0.80 (s101) | 0.900 | penalty ")
+    assert "| 0.970 | -0.070 | 5 / 6 |" in gap  # 1 + 2 + 2 violating episodes; 3 + 3 steps
