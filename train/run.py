@@ -45,6 +45,7 @@ __all__ = [
     "package_versions",
     "preflight",
     "resolve_adapter",
+    "torque_budget",
     "train_run",
     "write_json_atomic",
 ]
@@ -257,7 +258,8 @@ def make_env_fn(
     ``AccelerationControl(gym.make(...), dq_max=..., ddq_max=..., ...)``.
 
     The disturbance bound is ``w = alpha * max(max_disturbance(limits, dt) - w_model, 0)``,
-    with ``w_model`` the adapter's model-error budget (0 without an adapter), so the
+    with ``w_model`` the adapter's model-error budget (`torque_budget` for a SafeJoint env
+    with ``dynamics="torque"``, else 0 without an adapter), so the
     robust shield's ``w_max = w_model + w`` never exceeds what it can guarantee;
     ``nominal`` is the viability shield with ``w_max = 0``, ``naive`` Eq. (2)
     (`SHIELD_REGISTRY`); every shield sees the same disturbance. ``monitor_dir``/``rank``:
@@ -319,6 +321,8 @@ def make_env_fn(
                 "torque-driven MuJoCo env needs an AccelerationControl entry in the adapters "
                 "file (--adapters-file; the package's configs/adapters.yml shows the keys)"
             ) from exc
+        if env_id in ENV_IDS and dynamics == "torque":
+            w_model = torque_budget(env, limits, dt)
         w = alpha * np.maximum(max_disturbance(limits, dt) - w_model, 0.0)
         env = AccelerationDisturbance(env, w, disturbance)
         shield_config = SHIELD_REGISTRY[shield].build(setting.settings, w_model, w)
@@ -336,6 +340,45 @@ def make_env_fn(
         return QuickInfoCopy(Monitor(env, path, info_keywords=keywords))
 
     return thunk
+
+
+def torque_budget(env: gym.Env, limits: Any, dt: float) -> np.ndarray:
+    """The model-error budget of a SafeJoint env in torque mode, rad/s^2, (n,).
+
+    Torque mode integrates each control step in ``dt / timestep`` substeps of MuJoCo's
+    semi-implicit Euler, which adds ``dt * timestep * a / 2`` of position to the exact
+    zero-order hold of an acceleration ``a`` held over the step: a disturbance of
+    ``(timestep / dt) * a`` (`safe_joint_env.envs.torque_mode_w_max`). ``a`` is the
+    command plus the injected disturbance, at most ``ddq_max + max_disturbance``, so the
+    budget is ``(timestep / dt) * (ddq_max + max_disturbance)``: the run's injected
+    disturbance gets the rest of ``max_disturbance``. The controller's own model is
+    exact (no ``model_error``): with ``model_error`` the inverse dynamics err by an
+    amount no a priori bound covers, so a run refuses it (calibrate an adapter instead).
+
+    Raises:
+        ConfigError: ``model_error`` set, or a budget that leaves the robust shield nothing.
+    """
+    from safe_joint_env.envs import torque_mode_w_max
+
+    from safe_joint_env import max_disturbance
+
+    u = env.unwrapped
+    if getattr(u, "model_error", None) is not None:
+        raise ConfigError(
+            "--dynamics torque with model_error: the inverse-dynamics error has no a priori "
+            "bound, so the robust shield's budget would not cover it; leave model_error out "
+            "(or wrap the env with an AccelerationControl adapter whose w_max is calibrated)"
+        )
+    cap = max_disturbance(limits, dt)
+    w = torque_mode_w_max(0.0, float(u.model.opt.timestep), float(dt), limits.ddq_max + cap)
+    if (w >= cap).any():
+        j = int(np.flatnonzero(w >= cap)[0])
+        raise ConfigError(
+            f"--dynamics torque: the integration budget {float(w[j])!r} rad/s^2 of "
+            f"{limits.label(j)} is not below max_disturbance {float(cap[j])!r}: use a "
+            "smaller physics timestep or a longer control dt"
+        )
+    return w
 
 
 def resolve_adapter(
