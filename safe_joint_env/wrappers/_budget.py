@@ -8,23 +8,34 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safe_joint_env.wrappers._contract import stack
-from safe_joint_env.wrappers.keys import ACC_ERROR_MAX, DISTURBANCE_OVER_BUDGET, DISTURBANCE_W
+from safe_joint_env.wrappers.keys import (
+    ACC_ERROR_MAX,
+    DISTURBANCE_OVER_BUDGET,
+    DISTURBANCE_W,
+    Q_ZOH_ERROR,
+)
 
 __all__ = [DISTURBANCE_OVER_BUDGET, "find_disturbance_bound", "measurement"]
 
 
-def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -> bool | None:
+def disturbance_over_budget(
+    info: dict[str, Any], budget: NDArray[np.float64], dt: float | None = None
+) -> bool | None:
     """Whether a step's realised disturbance exceeded the shield's budget, if it is reported.
 
     The realised disturbance of the step is bounded by ``|disturbance_w|`` (the
     `AccelerationDisturbance` wrapper's ``w``) plus ``acc_error_max`` (the env's
-    largest |realised - commanded| acceleration, torque-driven envs); ``budget`` is the
-    shield's ``w_max`` (+ rounding slack), rad/s^2, shape (..., n).
+    largest |realised - commanded| acceleration, torque-driven envs) plus, with the
+    control period ``dt``, ``2 |q_zoh_error| / dt^2`` (the integrator's position error
+    over the step as the acceleration held over the step that moves as far; MuJoCo's
+    Euler substeps: ``(h / dt) a``); ``budget`` is the shield's ``w_max`` (+ rounding
+    slack), rad/s^2, shape (..., n).
 
     Returns:
-        None when neither key is in ``info``; else True when some joint exceeds ``budget``
-        or a measurement cannot be trusted (fails closed): a non-finite ``disturbance_w``,
-        a non-finite or negative ``acc_error_max``.
+        None when neither ``disturbance_w`` nor ``acc_error_max`` is in ``info``; else
+        True when some joint exceeds ``budget`` or a measurement cannot be trusted
+        (fails closed): a non-finite ``disturbance_w`` or ``q_zoh_error``, a non-finite
+        or negative ``acc_error_max``.
 
     Raises:
         ValueError: a key holds something other than numbers, or a shape that does not
@@ -42,6 +53,10 @@ def disturbance_over_budget(info: dict[str, Any], budget: NDArray[np.float64]) -
         a = measurement(info, key, np.shape(budget))
         bad = bad or not np.isfinite(a).all() or (key == ACC_ERROR_MAX and bool((a < 0).any()))
         r = r + (np.abs(a) if key == DISTURBANCE_W else a)
+    if dt is not None and info.get(Q_ZOH_ERROR) is not None:
+        z = measurement(info, Q_ZOH_ERROR, np.shape(budget))
+        bad = bad or not np.isfinite(z).all()
+        r = r + 2.0 * np.abs(z) / (dt * dt)
     return bool(bad or np.any(r > budget))
 
 

@@ -35,6 +35,7 @@ __all__ = [
     "JOINT_Q_MAX",
     "JOINT_Q_MIN",
     "LEAN_KEYS",
+    "Q_ZOH_ERROR",
     "REWARD_TASK",
     "TORQUE_DEMAND_ABS_MAX",
     "TORQUE_SATURATED",
@@ -50,6 +51,7 @@ __all__ = [
 ACC_COMMAND = "acc_command"
 ACC_ERROR_MAX = "acc_error_max"
 ACC_REALISED_ABS_MAX = "acc_realised_abs_max"
+Q_ZOH_ERROR = "q_zoh_error"
 JOINT_Q_MIN = "joint_q_min"
 JOINT_Q_MAX = "joint_q_max"
 JOINT_DQ_ABS_MAX = "joint_dq_abs_max"
@@ -75,6 +77,10 @@ class EnvStepInfo(TypedDict, total=False):
     step, rad/s^2 (counted against the shield's budget with ``disturbance_w``)."""
     acc_realised_abs_max: NDArray[np.float64]
     """Torque-driven envs: the largest realised ``|acceleration|`` within the step."""
+    q_zoh_error: NDArray[np.float64]
+    """Torque-driven envs: the end position less the exact zero-order hold of the
+    executed acceleration, rad (the integrator's error; counted against the shield's
+    budget as the acceleration ``2 |q_zoh_error| / dt^2``)."""
     joint_q_min: NDArray[np.float64]
     """The lowest position each joint reached within the step (continuous time), rad."""
     joint_q_max: NDArray[np.float64]

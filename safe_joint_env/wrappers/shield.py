@@ -152,7 +152,8 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
         reward before it). ``disturbance_over_budget`` (bool) when the stack reports
         the step's realised disturbance (``disturbance_w`` of
         `AccelerationDisturbance`, ``acc_error_max`` of torque-driven envs):
-        ``|disturbance_w| + acc_error_max > w_max`` on some joint, i.e. the guarantee
+        ``|disturbance_w| + acc_error_max + 2 |q_zoh_error| / dt^2 > w_max`` on some
+        joint, i.e. the guarantee
         did not cover this step.
 
     Examples:
@@ -342,7 +343,7 @@ class JointLimitShield(gym.ActionWrapper, gym.utils.RecordConstructorArgs, Passe
             self._check_executed(info)
         has_w = DISTURBANCE_W in info
         if ACC_ERROR_MAX in info or (has_w and not self._w_static_ok):
-            info[DISTURBANCE_OVER_BUDGET] = disturbance_over_budget(info, self._budget)
+            info[DISTURBANCE_OVER_BUDGET] = disturbance_over_budget(info, self._budget, self.dt)
         elif has_w:
             info[DISTURBANCE_OVER_BUDGET] = False
         return obs, float(reward) - penalty, terminated, truncated, info

@@ -42,6 +42,7 @@ from safe_joint_env.wrappers.keys import (
     JOINT_DQ_ABS_MAX,
     JOINT_Q_MAX,
     JOINT_Q_MIN,
+    Q_ZOH_ERROR,
     REWARD_TASK,
     TORQUE_SATURATED,
 )
@@ -251,12 +252,12 @@ class VectorJointLimitShield(VectorWrapper, gym.utils.RecordConstructorArgs):
         for key, v in extra.items():
             infos[key] = v
             infos["_" + key] = active.copy()
-        step_info, mask = step_rows(infos, (DISTURBANCE_W, ACC_ERROR_MAX))
+        step_info, mask = step_rows(infos, (DISTURBANCE_W, ACC_ERROR_MAX, Q_ZOH_ERROR))
         if mask is not None:
             over = np.zeros(self.num_envs, dtype=bool)
             for i in np.flatnonzero(mask):
                 row = {k: v[i] for k, v in step_info.items()}
-                over[i] = bool(disturbance_over_budget(row, self._budget))
+                over[i] = bool(disturbance_over_budget(row, self._budget, self.dt))
             infos[DISTURBANCE_OVER_BUDGET] = over
             infos["_disturbance_over_budget"] = mask
         return (

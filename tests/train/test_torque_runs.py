@@ -88,3 +88,22 @@ def test_model_error_has_no_a_priori_budget():
         ConfigError, match="model_error: the inverse-dynamics error has no a priori"
     ):
         env()
+
+
+def test_without_the_budget_the_shield_reports_every_violating_step(monkeypatch):
+    """The integration error is measured (``q_zoh_error``): an unbudgeted run is flagged."""
+    import safe_joint_env.train.run as run
+
+    monkeypatch.setattr(run, "torque_budget", lambda env, limits, dt: 0.0)
+    env = make_env_fn(EnvSetting(PLANAR, "robust", "constant", 1.0, "torque"))()
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    violating = flagged = 0
+    for _ in range(600):
+        _, _, term, trunc, info = env.step(np.sign(rng.uniform(-1.0, 1.0, env.action_space.shape)))
+        violating += info["cost"] > 0
+        flagged += info["cost"] > 0 and info["disturbance_over_budget"]
+        if term or trunc:
+            env.reset()
+    env.close()
+    assert violating > 0 and flagged == violating

@@ -60,6 +60,23 @@ def test_a_non_finite_disturbance_w_is_over_budget(bad):
     assert disturbance_over_budget({}, budget) is None
 
 
+def test_the_integration_error_counts_as_the_acceleration_that_moves_as_far():
+    """``q_zoh_error`` with the control period: ``2 |q_zoh_error| / dt^2`` on top of the rest."""
+    budget, dt = np.array([1.0, 1.0]), 0.1
+    z = np.array([0.0, -0.6 * dt * dt / 2])  # 0.6 rad/s^2 of joint 1, either sign
+    info = {"acc_error_max": np.array([0.0, 0.3]), "q_zoh_error": z}
+    assert disturbance_over_budget(info, budget, dt) is False  # 0.3 + 0.6 <= 1
+    assert disturbance_over_budget(info, np.array([1.0, 0.85]), dt) is True
+    assert disturbance_over_budget(info, np.array([1.0, 0.85])) is False  # no dt: not read
+    assert disturbance_over_budget({**info, "disturbance_w": np.array([0.0, 0.2])}, budget, dt)
+    for bad in BAD:
+        bad_z = {**info, "q_zoh_error": np.array([bad, 0.0])}
+        assert disturbance_over_budget(bad_z, budget, dt) is True
+    assert disturbance_over_budget({"q_zoh_error": z}, budget, dt) is None  # not a budget report
+    with pytest.raises(ValueError, match="info\\['q_zoh_error'\\]"):
+        disturbance_over_budget({**info, "q_zoh_error": "0.1"}, budget, dt)
+
+
 @pytest.mark.parametrize("key", ["disturbance_w", "acc_error_max"])
 @pytest.mark.parametrize("value", ["0.1", ["a", "b"], np.zeros(3), {"x": 1}])
 def test_malformed_measurements_are_errors_naming_the_key(key, value):
