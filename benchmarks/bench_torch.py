@@ -8,7 +8,9 @@ In one run, on the device given (default: CUDA when available, else CPU):
     float64, eager and
     ``torch.compile(fullgraph=True)``, next to the numba batch
     (``safe_joint_env.AccelerationBounds`` with ``out=``, float64, on the CPU), with
-    the ratios torch / numba;
+    the ratios torch / numba; on uniform states in the kernel, then on the states of a
+    shielded float32 closed loop under the worst-case disturbance (joints on the
+    kernel's edge: the states the float32 screen leaves to float64);
 (b) how much the float32 certification shrinks the box: the relative width lost
     (``1 - width32 / width_exact``) over certified boxes (median, 99th percentile,
     max), the share of non-certified boxes and how many of those leave the exact box,
@@ -78,6 +80,39 @@ def extreme_limits(rng: np.random.Generator, n: int = 7) -> tuple[JointLimits, f
     return JointLimits(center - r / 2, center + r / 2, dq_max, ddq), dt
 
 
+def closed_loop_states(
+    m: int, device: torch.device, envs: int = 4096, steps: int = 120
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``m`` float32 Panda states from a shielded float32 closed loop, worst disturbance.
+
+    `TorchDoubleIntegratorEnv` (float32, ``disturbance="worst"`` at ``max_disturbance``)
+    behind the robust `TorchJointLimitShield`, a bang-bang agent; the states of the
+    last ``m / envs`` steps. Braking against the worst disturbance keeps joints on the
+    kernel's edge, where the screen leaves states to the float64 evaluation: the slow
+    case of the sound path.
+    """
+    from safe_joint_env.torch import TorchJointLimitShield
+    from safe_joint_env.torch.envs import TorchDoubleIntegratorEnv
+
+    w = max_disturbance(PANDA, DT)
+    env = TorchDoubleIntegratorEnv(
+        envs, PANDA, DT, w_max=w, disturbance="worst", device=device, seed=0
+    )
+    venv = TorchJointLimitShield(env, w_max=w)
+    venv.reset(seed=0)
+    g = torch.Generator(device=device).manual_seed(0)
+    keep = -(-m // envs)
+    qs, dqs = [], []
+    for t in range(max(steps, keep)):
+        a = torch.where(torch.rand(envs, PANDA.n, generator=g, device=device) < 0.5, -1.0, 1.0)
+        venv.step(a)
+        if t >= max(steps, keep) - keep:
+            q, dq = env.joint_state()
+            qs.append(q.clone())
+            dqs.append(dq.clone())
+    return torch.cat(qs)[:m], torch.cat(dqs)[:m]
+
+
 def interleaved_ms(
     fns: dict[str, Callable[[], object]], sync: Callable[[], None], reps: int, warm: int
 ) -> dict[str, float]:
@@ -107,6 +142,13 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
         "| ratio to uncertified float32 compiled |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    loop_lines = [
+        "",
+        "States of a shielded float32 closed loop under the worst-case disturbance "
+        "(`closed_loop_states`; the same compiled calls):",
+        "",
+        *lines[:2],
+    ]
     configs = [
         (torch.float32, True, "float32 certified"),
         (torch.float32, "float64", "float32 certified, float64 evaluation"),
@@ -122,6 +164,7 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
             "numba": lambda ref=ref, q=q, dq=dq, lo=lo, hi=hi: ref(q, dq, out=(lo, hi))
         }
         rows: dict[str, tuple[str, str]] = {"numba": ("numba (CPU) | float64", "out=")}
+        impl: dict[str, tuple[Callable, torch.dtype]] = {}
         failed = []
         for dtype, cert, label in configs:
             b = AccelerationBounds(PANDA, DT, w, device=device, dtype=dtype, certify=bool(cert))
@@ -144,19 +187,29 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
                     )
                     continue
                 fns[key] = call
+                impl[key] = (fn, dtype)
                 rows[key] = (f"torch ({device.type}) | {label}", mode)
-        t = interleaved_ms(fns, sync, reps, 20)
-        base = t.get("float32 uncertified compiled")
+        # The same callables on closed-loop states (same shapes: nothing recompiles).
+        cq, cdq = closed_loop_states(m, device)
+        nq, ndq = cq.double().cpu().numpy(), cdq.double().cpu().numpy()
+        loop = {"numba": lambda ref=ref, a=nq, b=ndq, lo=lo, hi=hi: ref(a, b, out=(lo, hi))}
+        for key, (fn, dtype) in impl.items():
+            a, b = cq.to(dtype), cdq.to(dtype)
+            loop[key] = lambda fn=fn, a=a, b=b: fn(a, b)
+        t = interleaved_ms({**fns, **{"loop " + k: v for k, v in loop.items()}}, sync, reps, 20)
         per = 1e6 / (m * 7)
-        for key, ms in t.items():
-            what, mode = rows[key]
-            vs = f"{ms / base:.2f}" if base else ""
-            lines.append(
-                f"| {m} x 7 | {what} | {mode} | {ms:.3f} | {ms * per:.1f} | "
-                f"{ms / t['numba']:.2f} | {vs} |"
-            )
+        for prefix, out in (("", lines), ("loop ", loop_lines)):
+            base = t.get(prefix + "float32 uncertified compiled")
+            for key in fns:
+                ms = t[prefix + key]
+                what, mode = rows[key]
+                vs = f"{ms / base:.2f}" if base else ""
+                out.append(
+                    f"| {m} x 7 | {what} | {mode} | {ms:.3f} | {ms * per:.1f} | "
+                    f"{ms / t[prefix + 'numba']:.2f} | {vs} |"
+                )
         lines += failed
-    return lines
+    return lines + loop_lines
 
 
 def tightening_rows(

@@ -101,8 +101,12 @@ class _Cols64(NamedTuple):
 #: Share of a batch's blocks of joint states the float32 screen may leave to the
 #: float64 evaluation within its fixed-size gather; more take the whole batch in float64.
 FALLBACK_SHARE = 1.0 / 128.0
-#: Joint states per block of that gather (consecutive in the screen's row-major layout).
-BLOCK = 32
+#: Joint states per block of that gather: None is one row of the screen's row-major
+#: layout (``lcm(n, 8)`` or ``n`` joint states). A block that is not a row costs the
+#: compiled screen its vector loads (the reduction over blocks fuses into its kernel,
+#: which then indexes the parameters per element): blocks of 32 joint states made the
+#: compiled call 1.8-2.5x slower than rows (benchmarks/bench_torch.py).
+BLOCK: int | None = None
 
 
 class Box(NamedTuple):
@@ -381,7 +385,8 @@ class AccelerationBounds:
             )
         self._screen: _screen.ScreenParams | None = None
         self._fallback_share = FALLBACK_SHARE
-        self._block = BLOCK  # tests and benchmarks: 1 keeps every screened state's own box
+        # Tests and benchmarks: 1 keeps every screened state's own box.
+        self._block: int | None = BLOCK
         self._screen_always = False  # tests: the screen in eager mode too
         if self._certify:
             dev, f64 = self._device, torch.float64
@@ -590,7 +595,8 @@ class AccelerationBounds:
     def _screened(self, q: torch.Tensor, dq: torch.Tensor, width: int, flags: bool) -> BoxDetail:
         """The float32 screen, and the float64 evaluation of the states it leaves.
 
-        The states it leaves are gathered by blocks of `BLOCK` consecutive joint states
+        The states it leaves are gathered by blocks of consecutive joint states (`BLOCK`:
+        by default one row of the layout, ``width`` joint states)
         (``torch.nonzero_static`` over the blocks: no data-dependent shapes, and a
         short index), at most `FALLBACK_SHARE` of the blocks; when more blocks hold a
         left state, the whole batch is evaluated in float64 (``torch.cond`` when
@@ -601,7 +607,7 @@ class AccelerationBounds:
         low, high, ok = _screen.screened_box(q, dq, screen)
         rows, n = q.shape[0], self._n
         total = rows * width
-        block = self._block
+        block = width if self._block is None else self._block
         blocks = -(-total // block)
         cap = min(blocks, max(1, int(np.ceil(blocks * self._fallback_share))))
         left = torch.nn.functional.pad(~ok.reshape(-1), (0, blocks * block - total))
