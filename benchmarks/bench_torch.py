@@ -113,6 +113,19 @@ def closed_loop_states(
     return torch.cat(qs)[:m], torch.cat(dqs)[:m]
 
 
+def left_share(m: int, q: torch.Tensor, dq: torch.Tensor, w: np.ndarray, device) -> str:
+    """The share of joint states (and of the screen's rows) the float32 screen leaves."""
+    b = AccelerationBounds(PANDA, DT, w, device=device)
+    width = b._wide
+    sp, _ = b._layouts[width]
+    _, _, ok = _screen.screened_box(q.reshape(-1, width), dq.reshape(-1, width), sp)
+    rows = (~ok).any(dim=1).double().mean()
+    return (
+        f"{m} x 7 closed-loop states: the screen leaves {float((~ok).double().mean()):.2%} "
+        f"of the joint states, in {float(rows):.1%} of its rows of {width}."
+    )
+
+
 def interleaved_ms(
     fns: dict[str, Callable[[], object]], sync: Callable[[], None], reps: int, warm: int
 ) -> dict[str, float]:
@@ -142,13 +155,8 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
         "| ratio to uncertified float32 compiled |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    loop_lines = [
-        "",
-        "States of a shielded float32 closed loop under the worst-case disturbance "
-        "(`closed_loop_states`; the same compiled calls):",
-        "",
-        *lines[:2],
-    ]
+    loop_lines = list(lines[:2])
+    shares: list[str] = []
     configs = [
         (torch.float32, True, "float32 certified"),
         (torch.float32, "float64", "float32 certified, float64 evaluation"),
@@ -191,6 +199,7 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
                 rows[key] = (f"torch ({device.type}) | {label}", mode)
         # The same callables on closed-loop states (same shapes: nothing recompiles).
         cq, cdq = closed_loop_states(m, device)
+        shares.append(f"- {left_share(m, cq, cdq, w, device)}")
         nq, ndq = cq.double().cpu().numpy(), cdq.double().cpu().numpy()
         loop = {"numba": lambda ref=ref, a=nq, b=ndq, lo=lo, hi=hi: ref(a, b, out=(lo, hi))}
         for key, (fn, dtype) in impl.items():
@@ -209,7 +218,15 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
                     f"{ms / t[prefix + 'numba']:.2f} | {vs} |"
                 )
         lines += failed
-    return lines + loop_lines
+    intro = [
+        "",
+        "States of a shielded float32 closed loop under the worst-case disturbance "
+        "(`closed_loop_states`; the same compiled calls):",
+        "",
+        *shares,
+        "",
+    ]
+    return lines + intro + loop_lines
 
 
 def tightening_rows(
