@@ -160,6 +160,7 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
     configs = [
         (torch.float32, True, "float32 certified"),
         (torch.float32, "float64", "float32 certified, float64 evaluation"),
+        (torch.float32, "block32", "float32 certified, leftovers by blocks of 32 (before)"),
         (torch.float32, False, "float32 uncertified"),
         (torch.float64, False, "float64"),
     ]
@@ -178,9 +179,12 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
             b = AccelerationBounds(PANDA, DT, w, device=device, dtype=dtype, certify=bool(cert))
             if cert == "float64":  # the design option without the float32 screen
                 b._screen = None
+            if cert == "block32":  # the screen's gather before d657192: not by rows
+                b._block = 32
             tq = torch.as_tensor(q, dtype=dtype, device=device)
             tdq = torch.as_tensor(dq, dtype=dtype, device=device)
-            modes: list[tuple[str, Callable]] = [("eager", b)]
+            # (eager calls never take the screen: the block size is a compiled option)
+            modes: list[tuple[str, Callable]] = [] if cert == "block32" else [("eager", b)]
             if compile_:
                 modes.append(("compiled", torch.compile(b.__call__, fullgraph=True, dynamic=False)))
             for mode, fn in modes:
