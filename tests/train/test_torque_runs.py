@@ -107,3 +107,11 @@ def test_without_the_budget_the_shield_reports_every_violating_step(monkeypatch)
             env.reset()
     env.close()
     assert violating > 0 and flagged == violating
+
+
+def test_a_budget_that_leaves_the_disturbance_nothing_is_refused():
+    make = make_env_fn(
+        EnvSetting(PLANAR, "robust", "uniform", 1.0, "torque", env_kwargs={"timestep": 0.025})
+    )
+    with pytest.raises(ConfigError, match=r"integration budget .* is not below max_disturbance"):
+        make()
