@@ -164,8 +164,11 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
         (torch.float32, False, "float32 uncertified"),
         (torch.float64, False, "float64"),
     ]
+    # One compiled __call__ per configuration and size (each object's call is an entry of
+    # the same code object), and the closed-loop calls reuse them: above dynamo's 8.
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 32)
     for m in SIZES:
-        torch._dynamo.reset()  # one compiled __call__ per configuration: within dynamo's limit
+        torch._dynamo.reset()
         q, dq = viable_states(rng, PANDA, w, m)
         ref = NpBounds(PANDA, DT, w)
         lo, hi = np.empty_like(q), np.empty_like(q)
