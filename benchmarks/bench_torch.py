@@ -164,8 +164,8 @@ def speed(device: torch.device, reps: int, compile_: bool) -> list[str]:
         (torch.float32, False, "float32 uncertified"),
         (torch.float64, False, "float64"),
     ]
-    # One compiled __call__ per configuration and size (each object's call is an entry of
-    # the same code object), and the closed-loop calls reuse them: above dynamo's 8.
+    # Five compiled configurations per size and their closed-loop calls went past
+    # dynamo's default of 8 recompiles (FailOnRecompileLimitHit at commit e5f6811).
     torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 32)
     for m in SIZES:
         torch._dynamo.reset()
