@@ -102,10 +102,9 @@ class _Cols64(NamedTuple):
 #: float64 evaluation within its fixed-size gather; more take the whole batch in float64.
 FALLBACK_SHARE = 1.0 / 128.0
 #: Joint states per block of that gather: None is one row of the screen's row-major
-#: layout (``lcm(n, 8)`` or ``n`` joint states). A block that is not a row costs the
-#: compiled screen its vector loads (the reduction over blocks fuses into its kernel,
-#: which then indexes the parameters per element): blocks of 32 joint states made the
-#: compiled call 1.8-2.5x slower than rows (benchmarks/bench_torch.py).
+#: layout (``lcm(n, 8)`` or ``n`` joint states). Blocks of 32 joint states, which cut
+#: across the rows, made the compiled call 1.6-2.5x slower than rows (the "blocks of
+#: 32" row of benchmarks/bench_torch.py).
 BLOCK: int | None = None
 
 
