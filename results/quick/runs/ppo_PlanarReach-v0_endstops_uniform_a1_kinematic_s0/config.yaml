@@ -13,6 +13,7 @@ device: cpu
 train_on_applied: false
 env_kwargs:
   terminate_on_success: true
+  stop_speed: 0.1
   distance_scale: 0.1
 gym_packages: []
 adapters_file: null
