@@ -21,6 +21,7 @@ from safe_joint_env.train.config import (
     DEFAULT_SHIELD_PROJECTION,
     PRESETS,
     SHIELDS,
+    UNSHIELDED,
     ResolvedRun,
     RunConfig,
 )
@@ -480,8 +481,6 @@ def write_tables(
     return paths
 
 
-#: The settings without a shield: what the robust shield's success is compared with.
-UNSHIELDED = ("none", "endstops", "penalty", "lagrangian")
 HEADLINE_FILE = "headline.md"
 
 

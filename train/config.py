@@ -116,6 +116,8 @@ SHIELD_REGISTRY: dict[str, ShieldSetting] = {
     ),
 }
 SHIELD_HELP: dict[str, str] = {k: v.help for k, v in SHIELD_REGISTRY.items()}
+#: The settings that train without a shield (the baselines the robust shield is held to).
+UNSHIELDED: tuple[str, ...] = tuple(k for k, v in SHIELD_REGISTRY.items() if v.build is _no_shield)
 SHIELDS: tuple[str, ...] = tuple(SHIELD_HELP)
 DISTURBANCES = ("none", "uniform", "constant", "adversarial")
 DYNAMICS = ("kinematic", "torque")
