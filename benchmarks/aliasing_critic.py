@@ -38,9 +38,10 @@ def critic_q(model, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """``min_i Q_i(s, a)`` of an SB3 SAC model for rows of observations and actions (in [-1, 1])."""
     import torch
 
+    dtype = next(model.critic.parameters()).dtype  # float32 as trained
     with torch.no_grad():
-        o = torch.as_tensor(obs, dtype=torch.float32)
-        a = torch.as_tensor(actions, dtype=torch.float32)
+        o = torch.as_tensor(obs, dtype=dtype)
+        a = torch.as_tensor(actions, dtype=dtype)
         qs = model.critic(o, a)
         return torch.min(torch.cat(qs, dim=1), dim=1).values.numpy().astype(np.float64)
 
