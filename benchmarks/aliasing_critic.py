@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -56,18 +57,21 @@ def discounted_returns(rewards: np.ndarray, gamma: float, tail: float) -> np.nda
     return g
 
 
-def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
+def load_run(run: pathlib.Path) -> tuple[dict[str, Any], Any, Any]:
+    """A run folder's config, an env of its setting and its model (loaded without unpickling).
+
+    The env is the run's own stack (`make_env_fn` of its shield, disturbance and env
+    keywords, the shields' lean info); the model comes from ``model.zip`` by `load_model`.
+    """
     from safe_joint_env.train.config import (
         DEFAULT_INTERVENTION_PENALTY,
         DEFAULT_SHIELD_PROJECTION,
         shield_settings,
     )
     from safe_joint_env.train.model_io import load_model
-    from safe_joint_env.train.run import EnvSetting, eval_seed, make_env_fn
+    from safe_joint_env.train.run import EnvSetting, make_env_fn
 
     cfg = yaml.safe_load((run / "config.yaml").read_text())
-    if cfg["algo"] != "sac":
-        raise SystemExit(f"{run}: not a SAC run (algo {cfg['algo']!r})")
     settings = shield_settings(
         cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
         cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
@@ -75,9 +79,19 @@ def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
     env = make_env_fn(EnvSetting(cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"],
                                  cfg["dynamics"], env_kwargs=cfg.get("env_kwargs") or {},
                                  settings=settings))()  # fmt: skip
-    model = load_model(run / "model.zip", "sac", env, env_id=cfg["env_id"],
+    model = load_model(run / "model.zip", cfg["algo"], env, env_id=cfg["env_id"],
                        policy=cfg["policy"], train_on_applied=cfg["train_on_applied"],
                        policy_kwargs=cfg["algo_kwargs"].get("policy_kwargs"))  # fmt: skip
+    return cfg, env, model
+
+
+def analyse(run: pathlib.Path, episodes: int) -> dict[str, float]:
+    from safe_joint_env.train.run import eval_seed
+
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    if cfg["algo"] != "sac":
+        raise SystemExit(f"{run}: not a SAC run (algo {cfg['algo']!r})")
+    cfg, env, model = load_run(run)
     gamma = float(cfg["algo_kwargs"]["gamma"])
     obs_l, prop_l, app_l, ret_l = [], [], [], []
     for ep in range(episodes):

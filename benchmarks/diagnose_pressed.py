@@ -29,9 +29,8 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
-import yaml
 
-from benchmarks.aliasing_critic import critic_q
+from benchmarks.aliasing_critic import critic_q, load_run
 
 
 def critic_grad(model: Any, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -46,34 +45,11 @@ def critic_grad(model: Any, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return grad.numpy().astype(np.float64)
 
 
-def _load(run: pathlib.Path) -> tuple[dict[str, Any], Any, Any]:
-    from safe_joint_env.train.config import (
-        DEFAULT_INTERVENTION_PENALTY,
-        DEFAULT_SHIELD_PROJECTION,
-        shield_settings,
-    )
-    from safe_joint_env.train.model_io import load_model
-    from safe_joint_env.train.run import EnvSetting, make_env_fn
-
-    cfg = yaml.safe_load((run / "config.yaml").read_text())
-    settings = shield_settings(
-        cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
-        cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
-    )
-    env = make_env_fn(EnvSetting(cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"],
-                                 cfg["dynamics"], env_kwargs=cfg.get("env_kwargs") or {},
-                                 settings=settings))()  # fmt: skip
-    model = load_model(run / "model.zip", cfg["algo"], env, env_id=cfg["env_id"],
-                       policy=cfg["policy"], train_on_applied=cfg["train_on_applied"],
-                       policy_kwargs=cfg["algo_kwargs"].get("policy_kwargs"))  # fmt: skip
-    return cfg, env, model
-
-
 def analyse(run: pathlib.Path, episodes: int, near: float, min_pressed: int) -> dict[str, Any]:
     """Play ``episodes`` evaluation episodes of ``run``; the figures `main` prints."""
     from safe_joint_env.train.run import eval_seed
 
-    cfg, env, model = _load(run)
+    cfg, env, model = load_run(run)
     u = env.unwrapped
     lim = u.joint_limits
     span = lim.q_max - lim.q_min

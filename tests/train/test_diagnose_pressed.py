@@ -20,9 +20,9 @@ def tiny_sac(tmp_path_factory):
 
 
 def test_critic_grad_matches_finite_differences(tiny_sac) -> None:
-    from benchmarks.diagnose_pressed import _load
+    from benchmarks.aliasing_critic import load_run
 
-    _, env, model = _load(tiny_sac)
+    _, env, model = load_run(tiny_sac)
     rng = np.random.default_rng(0)
     obs = np.stack([env.reset(seed=s)[0] for s in range(4)])
     act = rng.uniform(-0.9, 0.9, size=(4, env.action_space.shape[0]))
