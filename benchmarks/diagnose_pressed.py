@@ -11,8 +11,8 @@ A failure with at least ``--min-pressed`` such steps is a *pressed failure*.
 For a SAC run it also evaluates the critic on the pressed steps of the pressed failures:
 ``Q(s, a) - Q(s, P(a))`` (the smaller of the two heads; ``a`` the proposal, ``P(a)`` the
 action the shield applied: the two give the same transition) and the sign of
-``dQ/da`` on the pressed joint (one row per pressed joint and step) (into the limit: positive at the upper end, negative at
-the lower end). docs/tasks.md ("A weak seed") quotes this script's output.
+``dQ/da`` on the pressed joint (one row per pressed joint and step; into the limit:
+positive at the upper end, negative at the lower end). docs/tasks.md ("A weak seed") quotes this script's output.
 
 Usage::
 
@@ -60,7 +60,7 @@ def analyse(run: pathlib.Path, episodes: int, near: float, min_pressed: int) -> 
         target = (np.asarray(info0["target_q"]) - lim.q_min) / span
         pressed = np.zeros(len(span), dtype=int)
         at_end_steps = np.zeros(len(span), dtype=int)
-        steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         while True:
             a, _ = model.predict(obs, deterministic=True)
             prev = obs
@@ -73,7 +73,7 @@ def analyse(run: pathlib.Path, episodes: int, near: float, min_pressed: int) -> 
             pressed += p
             at_end_steps += at_end
             if p.any():
-                steps.append((prev, np.asarray(a, dtype=np.float64), applied, p & (frac > 0.5)))
+                steps.append((prev, np.asarray(a, dtype=np.float64), applied, p, frac > 0.5))
             if term or trunc:
                 break
         if info.get("is_success", False):
@@ -82,17 +82,16 @@ def analyse(run: pathlib.Path, episodes: int, near: float, min_pressed: int) -> 
         if pressed.max() < min_pressed:
             continue
         j = int(np.argmax(pressed))
-        upper = any(up[j] for *_, up in steps)  # the end joint j was pressed against
+        upper = any(pj[j] and up[j] for *_, pj, up in steps)  # the end joint j was pressed against
         gap_to_end = float(1 - target[j] if upper else target[j])
         pressed_fail.append((ep, int(pressed.max()), float(info["distance"]), gap_to_end,
-                             int(at_end_steps[j])))  # fmt: skip
-        for o, a, ap, up in steps:
-            for k in np.flatnonzero(np.abs(a - ap) > 1e-9):
-                frac_k = up[k]
+                             int(at_end_steps[j]), int(pressed.sum())))  # fmt: skip
+        for o, a, ap, pj, up in steps:
+            for k in np.flatnonzero(pj):  # the pressed joints only, not every changed one
                 obs_l.append(o)
                 prop_l.append(a)
                 app_l.append(ap)
-                upper_l.append(bool(frac_k))
+                upper_l.append(bool(up[k]))
                 joint_l.append(k)
     out: dict[str, Any] = {
         "run": run.name,

@@ -47,10 +47,12 @@ def test_analyse_a_tiny_sac_run(tiny_sac, min_pressed) -> None:
         assert pf == [] and "gap_median" not in r
         return
     assert [p[0] for p in pf] == [0, 1]  # every failure counts with min_pressed 0
-    for _, pressed, distance, gap_to_end, at_end in pf:
-        assert 0 <= pressed <= at_end <= 100
+    for _, pressed, distance, gap_to_end, at_end, pressed_all in pf:
+        assert 0 <= pressed <= at_end <= 100 and pressed <= pressed_all
         assert distance >= 0.05 and 0.0 <= gap_to_end <= 1.0
     if "gap_median" in r:  # the critic part runs only when some step was pressed
+        # one critic row per pressed joint and step of the pressed failures, no other
+        assert r["pressed_steps"] == sum(p[5] for p in pf)
         assert 0.0 <= r["gap_positive"] <= 1.0 and 0.0 <= r["grad_into"] <= 1.0
 
 
