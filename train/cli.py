@@ -28,6 +28,7 @@ from safe_joint_env.train.config import (
     SHIELDS,
     ConfigError,
     RunConfig,
+    check_box_critic,
     check_env_id,
     check_output_path,
     check_seed_use,
@@ -321,6 +322,7 @@ def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
         "gym_packages": (list, "a list of module names"),
         "policy": (str, "a policy name"),
         "train_on_applied": (bool, "true or false"),
+        "shield_box_critic": (bool, "true or false"),
     }
     for key, (kind, what) in kinds.items():
         if data.get(key) is not None and not isinstance(data[key], kind):
@@ -407,8 +409,14 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         raise ConfigError(f"{model_path.parent / 'config.yaml'}: {exc}") from exc
     from safe_joint_env.train.run import EnvSetting
 
+    box_critic = run_cfg.get("shield_box_critic", False)
+    try:
+        box_critic = check_box_critic(box_critic, algo, settings.projection, applied)
+    except ConfigError as exc:
+        raise ConfigError(f"{model_path.parent / 'config.yaml'}: {exc}") from exc
     env_setting = EnvSetting(env_id, env_kwargs=env_kwargs, gym_packages=packages,
-                             adapter=adapter, settings=settings, **setting)  # fmt: skip
+                             adapter=adapter, settings=settings, observe_box=box_critic,
+                             **setting)  # fmt: skip
     try:
         env = make_env_fn(env_setting)()
     except (TypeError, ValueError) as exc:
@@ -417,7 +425,8 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         policy = run_cfg.get("policy") or default_policy(env.observation_space)
         model = load_model(
             model_path, algo, env, env_id=env_id, policy=str(policy),
-            train_on_applied=applied, policy_kwargs=algo_kwargs.get("policy_kwargs"),
+            train_on_applied=applied, box_critic=box_critic,
+            policy_kwargs=algo_kwargs.get("policy_kwargs"),
         )  # fmt: skip
     finally:
         env.close()

@@ -136,6 +136,7 @@ def is_finished(
     # resolved keys added after RunConfig's fields
     defaults["shield_projection"] = DEFAULT_SHIELD_PROJECTION
     defaults["shield_intervention_penalty"] = DEFAULT_INTERVENTION_PENALTY
+    defaults["shield_box_critic"] = False
     for key, value in resolved.items():
         if key not in stored and key in defaults and value == defaults[key]:
             stored[key] = value

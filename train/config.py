@@ -38,6 +38,7 @@ __all__ = [
     "ResolvedRun",
     "RunConfig",
     "check_algo_kwargs",
+    "check_box_critic",
     "check_env_id",
     "check_intervention_penalty",
     "check_output_path",
@@ -123,7 +124,7 @@ DISTURBANCES = ("none", "uniform", "constant", "adversarial")
 DYNAMICS = ("kinematic", "torque")
 _NOT_HYPERPARAMS = (
     "n_envs", "n_timesteps", "policy", "env_kwargs", "shield_projection",
-    "shield_intervention_penalty",
+    "shield_intervention_penalty", "shield_box_critic",
 )  # fmt: skip
 #: ``shield_projection`` values: ``JointLimitShield(projection=...)`` of the naive, nominal
 #: and robust shields.
@@ -367,6 +368,26 @@ def default_policy(observation_space: Any) -> str:
     import gymnasium as gym
 
     return "MultiInputPolicy" if isinstance(observation_space, gym.spaces.Dict) else "MlpPolicy"
+
+
+def check_box_critic(value: Any, algo: str, projection: str, train_on_applied: bool) -> bool:
+    """``shield_box_critic`` as a bool, or a ConfigError naming what came.
+
+    SAC only, with ``shield_projection: clip`` and without ``train_on_applied``
+    (`safe_joint_env.train.box_critic`: the critic evaluated at the applied action).
+    """
+    if not isinstance(value, bool):
+        raise ConfigError(f"Expected shield_box_critic to be true or false, got {value!r}")
+    if value and algo != "sac":
+        raise ConfigError(f"shield_box_critic is a SAC option, got algo {algo!r}")
+    if value and projection != "clip":
+        raise ConfigError(
+            "shield_box_critic needs shield_projection 'clip' (the applied actions of "
+            f"{projection!r} are not a box)"
+        )
+    if value and train_on_applied:
+        raise ConfigError("shield_box_critic and train_on_applied exclude each other")
+    return value
 
 
 def check_intervention_penalty(value: Any) -> float:
@@ -879,6 +900,10 @@ class RunConfig:
             hp.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
             hp.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
         )
+        box_critic = check_box_critic(
+            hp.get("shield_box_critic", False), self.algo, settings.projection,
+            self.train_on_applied,
+        )  # fmt: skip
         algo_kwargs = {k: v for k, v in hp.items() if k not in _NOT_HYPERPARAMS}
         check_algo_kwargs(self.algo, algo_kwargs)
         if algo_kwargs.get("replay_buffer_class") == "HerReplayBuffer" and self.shield in (
@@ -899,6 +924,7 @@ class RunConfig:
             n_envs=n_envs,
             policy=policy,
             algo_kwargs=algo_kwargs,
+            box_critic=box_critic,
         )
 
 
@@ -916,6 +942,8 @@ class ResolvedRun:
         adapter: The adapters-file entry of a torque-driven env, else None.
         n_timesteps, n_envs, policy: As SB3 takes them.
         algo_kwargs: The SB3 constructor's keywords.
+        box_critic: The YAML's ``shield_box_critic`` (SAC's critic at the applied action,
+            the box in the observation: `safe_joint_env.train.box_critic`).
 
     `to_dict` is the recorded form (``config.yaml``, ``metrics.json``).
     """
@@ -928,6 +956,7 @@ class ResolvedRun:
     n_envs: int
     policy: str
     algo_kwargs: Mapping[str, Any]
+    box_critic: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """The record: the config's fields, then what was resolved (YAML-safe types)."""
@@ -944,6 +973,7 @@ class ResolvedRun:
             "n_envs": self.n_envs,
             "policy": self.policy,
             "algo_kwargs": self.algo_kwargs,
+            "shield_box_critic": self.box_critic,
         }
 
 

@@ -212,6 +212,7 @@ def load_model(
     env_id: str = "the env",
     policy: str = "MlpPolicy",
     train_on_applied: bool = False,
+    box_critic: bool = False,
     policy_kwargs: dict[str, Any] | None = None,
 ) -> Any:
     """Load a trusted SB3 model for prediction on ``env`` without unpickling its ``data``.
@@ -224,6 +225,8 @@ def load_model(
         env_id: For messages.
         policy: The policy name the run used (``config.yaml``'s ``policy``).
         train_on_applied: The run used the applied-action SAC variant.
+        box_critic: The run used ``shield_box_critic`` (`BoxCriticSAC`; ``env`` must
+            observe the box).
         policy_kwargs: The run's ``policy_kwargs``, needed only when the file pickled them.
 
     Returns:
@@ -238,7 +241,7 @@ def load_model(
     path = pathlib.Path(path)
     blob = read_model_bytes(path)  # one read: what is checked is what is loaded
     data = read_model_data(path, blob)
-    cls = _algo_class(algo, train_on_applied)
+    cls = _algo_class(algo, train_on_applied, box_critic)
     if policy not in cls.policy_aliases:
         raise ConfigError(
             f"Unknown policy {policy!r} for {cls.__name__}; expected one of {sorted(cls.policy_aliases)}"

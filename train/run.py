@@ -205,6 +205,8 @@ class EnvSetting:
         adapter: A `resolve_adapter` result for a torque-driven env, else None.
         settings: The shields' base `ShieldConfig` (the run's projection and penalty,
             lean info); the registry makes each shield's own from it.
+        observe_box: Append the box of applied actions to the observation
+            (`safe_joint_env.train.box_critic.BoxObservation`; ``shield_box_critic``).
     """
 
     env_id: str
@@ -216,6 +218,7 @@ class EnvSetting:
     gym_packages: tuple[str, ...] = ()
     adapter: Mapping[str, Any] | None = None
     settings: ShieldConfig = dataclasses.field(default_factory=lambda: ShieldConfig(info="lean"))
+    observe_box: bool = False
 
     def __post_init__(self) -> None:
         if self.shield not in SHIELD_REGISTRY:
@@ -237,7 +240,7 @@ class EnvSetting:
         c = resolved.config
         return cls(
             c.env_id, c.shield, c.disturbance, c.alpha, c.dynamics, resolved.env_kwargs,
-            c.gym_packages, adapter, resolved.shield_settings,
+            c.gym_packages, adapter, resolved.shield_settings, resolved.box_critic,
         )  # fmt: skip
 
     def replace(self, **changes: Any) -> EnvSetting:
@@ -272,6 +275,7 @@ def make_env_fn(
     kwargs = dict(setting.env_kwargs)
     adapter = setting.adapter
     packages = setting.gym_packages
+    observe_box = setting.observe_box
 
     def thunk() -> gym.Env:
         from safe_joint_env.envs import ENV_IDS
@@ -331,6 +335,10 @@ def make_env_fn(
         env = JointLimitMonitor(env)
         if shield in BASELINES:  # reward-side baselines read the monitor's cost
             env = wrap_baseline(env, shield)
+        if observe_box:
+            from safe_joint_env.train.box_critic import BoxObservation
+
+            env = BoxObservation(env)
         path = None if monitor_dir is None else os.path.join(monitor_dir, str(rank))
         # SB3's Monitor needs each keyword at every episode end: is_success only where the
         # env reports it (this project's envs); elsewhere the success rate is n/a.
@@ -596,11 +604,15 @@ def _applied_action_sac() -> Any:
     return AppliedActionSAC
 
 
-def _algo_class(algo: str, train_on_applied: bool = False) -> Any:
+def _algo_class(algo: str, train_on_applied: bool = False, box_critic: bool = False) -> Any:
     from safe_joint_env.train.config import algo_class
 
     if train_on_applied:
         return _applied_action_sac()
+    if box_critic:
+        from safe_joint_env.train.box_critic import BoxCriticSAC
+
+        return BoxCriticSAC
     return algo_class(algo)
 
 
@@ -621,7 +633,7 @@ def build_model(config: RunConfig, resolved: ResolvedRun, venv: Any) -> Any:
     """The SB3 model of a run; what SB3 rejects at construction is a `ConfigError`."""
     from safe_joint_env.train.config import default_policy
 
-    algo_cls = _algo_class(config.algo, config.train_on_applied)
+    algo_cls = _algo_class(config.algo, config.train_on_applied, resolved.box_critic)
     policy, want = resolved.policy, default_policy(venv.observation_space)
     if policy in ("MlpPolicy", "MultiInputPolicy") and policy != want:
         raise ConfigError(
