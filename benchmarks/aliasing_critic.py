@@ -76,11 +76,13 @@ def load_run(run: pathlib.Path) -> tuple[dict[str, Any], Any, Any]:
         cfg.get("shield_projection", DEFAULT_SHIELD_PROJECTION),
         cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
     )
+    box = bool(cfg.get("shield_box_critic", False))
     env = make_env_fn(EnvSetting(cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"],
                                  cfg["dynamics"], env_kwargs=cfg.get("env_kwargs") or {},
-                                 settings=settings))()  # fmt: skip
+                                 settings=settings, observe_box=box))()  # fmt: skip
     model = load_model(run / "model.zip", cfg["algo"], env, env_id=cfg["env_id"],
                        policy=cfg["policy"], train_on_applied=cfg["train_on_applied"],
+                       box_critic=box,
                        policy_kwargs=cfg["algo_kwargs"].get("policy_kwargs"))  # fmt: skip
     return cfg, env, model
 

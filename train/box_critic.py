@@ -142,8 +142,8 @@ def applied_action(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
     m = actions.shape[-1]
     lo = obs[..., -2 * m : -m].to(actions.dtype)
     hi = obs[..., -m:].to(actions.dtype)
-    clipped = th.minimum(th.maximum(actions, lo), hi)
-    return actions + (clipped - actions).detach()
+    clipped = th.minimum(th.maximum(actions, lo), hi).detach()
+    return clipped + (actions - actions.detach())  # exactly the clip; d/da = 1
 
 
 class BoxCritic(ContinuousCritic):

@@ -30,12 +30,13 @@ def main() -> None:
     shield = shield_settings(cfg["shield_projection"], cfg["shield_intervention_penalty"])
     setting = EnvSetting(
         cfg["env_id"], cfg["shield"], cfg["disturbance"], cfg["alpha"], cfg["dynamics"], kw,
-        settings=shield,
+        settings=shield, observe_box=bool(cfg.get("shield_box_critic", False)),
     )  # fmt: skip
     env = make_env_fn(setting)()
     model = load_model(  # not SB3's load: it would unpickle the file's data
         model_path, cfg["algo"], env, env_id=cfg["env_id"],
         policy=cfg.get("policy") or default_policy(env.observation_space),
+        box_critic=bool(cfg.get("shield_box_critic", False)),
         policy_kwargs=(cfg.get("algo_kwargs") or {}).get("policy_kwargs"),
     )  # fmt: skip
     u = env.unwrapped

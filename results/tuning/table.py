@@ -18,8 +18,9 @@ COLUMNS = (
 
 
 def overrides(hyperparams: dict) -> str:
-    """The CLI's hyperparameter overrides other than the shield's, as ``k=v`` (or ``-``)."""
-    keep = {k: v for k, v in hyperparams.items() if not k.startswith("shield_")}
+    """The CLI's hyperparameter overrides other than the shield's projection and penalty."""
+    own = ("shield_projection", "shield_intervention_penalty")  # a column of their own
+    keep = {k: v for k, v in hyperparams.items() if k not in own}
     return ", ".join(f"{k}={v}" for k, v in sorted(keep.items())) or "-"
 
 
