@@ -56,9 +56,19 @@ small: &small
 # stop_speed 0.1: the episode ends at the first arrival, as in ppo.yml (docs/tasks.md).
 # Robust shield, seed 0: success 0.98, held to the final step of an episode that does not
 # end on success 0.96; 1.00 and 0.82 with the first success ending the episode.
+#
+# 100k steps (was 60k; issue 24: test seed 101 reached 0.78 at 60k, 9 of its 11 failures
+# pressing a joint into its limit, docs/tasks.md "A weak seed"). Robust shield, tuning
+# seeds 0 / 1 / 2 / 3 / 5, 200 evaluation episodes each (results/tuning/sac_pressed):
+# success 0.970 / 0.970 / 0.995 / 0.975 / 0.970 at 100k against 0.925 / 0.960 / 0.935 /
+# 0.930 / 0.905 at 60k; held to the final step 0.94-0.97 against 0.79-0.91; adversarial
+# 0.935-0.99 against 0.855-0.905. Training success was still rising at 60k (seeds 1, 3,
+# 4, 5: 0.91-0.98 over the last 10k steps, 0.86-0.90 over the 10k before). A learning rate decaying to 0 (lin_1e-3) at 60k was worse
+# (seeds 0 / 1: 0.855 / 0.755), and so was the critic at the applied action
+# (shield_box_critic, docs/training.md: 0.909 over seeds 0-7 against 0.943).
 SafeJoint/PlanarReach-v0:
   <<: *small
-  n_timesteps: 60000
+  n_timesteps: 100000
   env_kwargs: {terminate_on_success: true, stop_speed: 0.1, success_bonus: 5.0, distance_scale: 0.1}
 
 # PandaReach with joint-velocity targets (as in ppo.yml) and the target - ee observation
