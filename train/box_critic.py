@@ -56,7 +56,11 @@ class BoxObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     shield's applied actions for the lowest and highest action of the space (with the
     clip projection every applied action lies between them), rescaled as SB3 rescales
     actions, ``2 (a - low) / (high - low) - 1``. In a state outside the kernel both are
-    the shield's recovery action. Without a shield in the chain the box is ``[-1, 1]``.
+    the shield's recovery action. Without a `JointLimitShield` in the wrapper chain (the
+    unshielded settings) the box is ``[-1, 1]``; the vectorised shields are not looked for.
+    With a custom action map (PandaReach's velocity targets) the applied action may lie
+    past the action space: the ends are clipped into it, and the clip of the applied
+    action into the space lies between them (the maps are monotone).
 
     Args:
         env: An env with a flat ``Box`` observation and a bounded ``Box`` action space,

@@ -300,7 +300,9 @@ def _env_kwargs(items: Sequence[str] | None) -> dict[str, Any]:
 
 
 def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
-    """The ``config.yaml`` next to a model (``{}`` when there is none).
+    """The ``config.yaml`` next to a model, or its run's for a checkpoint (``{}`` when none).
+
+    A model in a run's ``checkpoints/`` folder reads the run folder's ``config.yaml``.
 
     Raises:
         ConfigError: the file is unreadable, not YAML, or not a mapping.
@@ -308,6 +310,8 @@ def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
     from safe_joint_env.train.config import read_yaml
 
     cfg_path = model_path.parent / "config.yaml"
+    if not cfg_path.is_file() and model_path.parent.name == "checkpoints":
+        cfg_path = model_path.parent.parent / "config.yaml"
     if not cfg_path.is_file():
         return {}
     try:
@@ -409,11 +413,12 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         raise ConfigError(f"{model_path.parent / 'config.yaml'}: {exc}") from exc
     from safe_joint_env.train.run import EnvSetting
 
-    box_critic = run_cfg.get("shield_box_critic", False)
+    box_critic = bool(run_cfg.get("shield_box_critic") or False)  # null: false
     try:
         box_critic = check_box_critic(box_critic, algo, settings.projection, applied)
     except ConfigError as exc:
-        raise ConfigError(f"{model_path.parent / 'config.yaml'}: {exc}") from exc
+        where = f"--projection {args.projection}" if args.projection else "the run's config.yaml"
+        raise ConfigError(f"{where}: {exc}") from exc
     env_setting = EnvSetting(env_id, env_kwargs=env_kwargs, gym_packages=packages,
                              adapter=adapter, settings=settings, observe_box=box_critic,
                              **setting)  # fmt: skip
@@ -439,6 +444,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
         "env_kwargs": env_kwargs,
         "shield_projection": settings.projection,
         "shield_intervention_penalty": settings.intervention_penalty,
+        "shield_box_critic": box_critic,
         "seed": args.seed,
         "command": command,
         "eval": metrics,

@@ -165,7 +165,8 @@ def episode_frames(
         env: The env (`EnvSetting`: env id, shield, disturbance, ...), or a registered id
             whose `EnvSetting` the ``setting`` keywords give (``shield``,
             ``disturbance`` (default ``"adversarial"`` here), ``alpha``, ``dynamics``,
-            ``env_kwargs``, ``gym_packages``, ``adapter``, ``settings``).
+            ``env_kwargs``, ``gym_packages``, ``adapter``, ``settings``, ``observe_box``
+            for a ``shield_box_critic`` model).
         seed: Seed of the episode's reset.
         size: Render height and width, px (the panel is as high and as wide).
         max_steps: Stop after this many steps (default: the episode's end).

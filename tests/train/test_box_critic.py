@@ -187,3 +187,31 @@ def test_projection_scale_with_the_box_critic_is_refused_at_resolve(tmp_path):
     with pytest.raises(ConfigError, match="needs shield_projection 'clip'"):
         RunConfig(algo="sac", env_id=PLANAR).resolved(f)
     assert shield_settings("clip", 0.0).projection == "clip"
+
+
+def test_a_box_critic_run_trains_saves_and_evaluates_from_its_folder(tmp_path, capsys):
+    """Train, then evaluate the model and a checkpoint: both read the run's config.yaml."""
+    from safe_joint_env.train.cli import main
+
+    from tests.train._cli import in_process
+
+    out = tmp_path / "run"
+    rc = main(["train", "--algo", "sac", "--env", PLANAR, "-n", "64", "--n-envs", "1",
+               "--save-freq", "64", "--eval-episodes", "1", "--out", str(out), "--no-progress",
+               "--hyperparams", "shield_box_critic=true", "learning_starts=16",
+               "batch_size=16"])  # fmt: skip
+    assert rc == 0
+    capsys.readouterr()
+    assert (out / "config.yaml").read_text().count("shield_box_critic: true") == 2
+    for model in (out / "model.zip", out / "checkpoints" / "model_64_steps.zip"):
+        code, stdout, err = in_process(
+            ["evaluate", "--model", str(model), "--episodes", "1"], capsys
+        )
+        assert code == 0, err
+        result = json.loads(stdout)
+        assert result["eval"]["episodes"] == 1 and result["shield_box_critic"] is True
+    code, _, err = in_process(
+        ["evaluate", "--model", str(out / "model.zip"), "--episodes", "1",
+         "--projection", "scale"], capsys,
+    )  # fmt: skip
+    assert code == 2 and "--projection scale: shield_box_critic needs shield_projection" in err
