@@ -62,10 +62,11 @@ small: &small
 # seeds 0-6, 200 evaluation episodes each (results/tuning/sac_pressed): success 0.970 /
 # 0.970 / 0.995 / 0.975 / 0.990 / 0.970 / 0.985 at 100k against 0.925 / 0.960 / 0.935 /
 # 0.930 / 0.980 / 0.905 / 0.965 at 60k; held to the final step 0.915-0.97 against
-# 0.79-0.91; adversarial 0.93-0.99 against 0.855-0.945. Training success was still rising at 60k (seeds 1, 3,
-# 4, 5: 0.91-0.98 over the last 10k steps, 0.86-0.90 over the 10k before). A learning rate decaying to 0 (lin_1e-3) at 60k was worse
-# (seeds 0 / 1: 0.855 / 0.755), and so was the critic at the applied action
-# (shield_box_critic, docs/training.md: 0.909 over seeds 0-7 against 0.943).
+# 0.79-0.91; adversarial 0.93-0.99 against 0.855-0.945. Training success was still
+# rising at 60k (seeds 1, 3, 4, 5: 0.91-0.98 over the last 10k steps, 0.86-0.90 over the
+# 10k before). A learning rate decaying to 0 (lin_1e-3) over 60k steps was worse (seeds
+# 0 / 1: 0.855 / 0.755), and so was the critic at the applied action (shield_box_critic,
+# docs/training.md: 0.909 over seeds 0-7 against 0.943).
 SafeJoint/PlanarReach-v0:
   <<: *small
   n_timesteps: 100000
