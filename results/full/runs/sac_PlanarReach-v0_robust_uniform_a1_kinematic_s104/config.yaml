@@ -21,7 +21,7 @@ adapters_file: null
 shield_projection: clip
 shield_intervention_penalty: 0.0
 adapter: null
-n_timesteps: 60000
+n_timesteps: 100000
 policy: MlpPolicy
 algo_kwargs:
   learning_starts: 1000
@@ -36,3 +36,4 @@ algo_kwargs:
     net_arch:
     - 128
     - 128
+shield_box_critic: false
