@@ -37,15 +37,11 @@ __all__ = ["BoxCritic", "BoxCriticPolicy", "BoxCriticSAC", "BoxObservation", "ap
 
 
 def _shield_of(env: gym.Env) -> Any:
-    """The `JointLimitShield` in ``env``'s wrapper chain, or None."""
+    """The outermost `JointLimitShield` in ``env``'s wrapper stack, or None."""
     from safe_joint_env import JointLimitShield
+    from safe_joint_env.wrappers._contract import stack
 
-    e: Any = env
-    while e is not None:
-        if isinstance(e, JointLimitShield):
-            return e
-        e = getattr(e, "env", None)
-    return None
+    return next((e for e in stack(env) if isinstance(e, JointLimitShield)), None)
 
 
 class BoxObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -104,8 +100,9 @@ class BoxObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
                 "BoxObservation: the applied actions form a box with projection='clip' only, "
                 f"got projection={self._shield.config.projection!r}"
             )
-        self._low, self._high = low, high
-        self._act_shape = act_space.shape
+        self._low, self._span = low, high - low
+        # the space's lowest and highest action, as the shield takes them
+        self._ends = (low.reshape(act_space.shape), high.reshape(act_space.shape))
         m = low.size
         dtype = obs_space.dtype
         self.observation_space = spaces.Box(
@@ -119,12 +116,8 @@ class BoxObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         """``[lower, upper]`` of the current state in ``[-1, 1]`` units, shape ``(2 m,)``."""
         if self._shield is None:
             return self._full.copy()
-        span = self._high - self._low
-        ends = [
-            np.asarray(self._shield.action(end.reshape(self._act_shape)), dtype=np.float64)
-            for end in (self._low, self._high)
-        ]
-        lo, hi = (np.clip(2.0 * (e.reshape(-1) - self._low) / span - 1.0, -1.0, 1.0) for e in ends)
+        applied = [self._shield.action(end).reshape(-1) for end in self._ends]
+        lo, hi = (np.clip(2.0 * (a - self._low) / self._span - 1.0, -1.0, 1.0) for a in applied)
         return np.concatenate((lo, hi))
 
     def observation(self, observation: Any) -> np.ndarray:
