@@ -299,19 +299,27 @@ def _env_kwargs(items: Sequence[str] | None) -> dict[str, Any]:
     return parse_overrides(items or [], option="--env-kwargs", reserved=ENV_RESERVED)
 
 
-def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
-    """The ``config.yaml`` next to a model, or its run's for a checkpoint (``{}`` when none).
+def run_folder(model_path: pathlib.Path) -> pathlib.Path:
+    """The run folder of a model: its own folder, or the run's for a checkpoint.
 
-    A model in a run's ``checkpoints/`` folder reads the run folder's ``config.yaml``.
+    A model in a run's ``checkpoints/`` folder (with no ``config.yaml`` of its own)
+    belongs to the folder above: its ``config.yaml`` and ``adapter.json`` are there.
+    """
+    folder = model_path.parent
+    if folder.name == "checkpoints" and not (folder / "config.yaml").is_file():
+        return folder.parent
+    return folder
+
+
+def read_run_config(model_path: pathlib.Path) -> dict[str, Any]:
+    """The ``config.yaml`` of a model's `run_folder` (``{}`` when there is none).
 
     Raises:
         ConfigError: the file is unreadable, not YAML, or not a mapping.
     """
     from safe_joint_env.train.config import read_yaml
 
-    cfg_path = model_path.parent / "config.yaml"
-    if not cfg_path.is_file() and model_path.parent.name == "checkpoints":
-        cfg_path = model_path.parent.parent / "config.yaml"
+    cfg_path = run_folder(model_path) / "config.yaml"
     if not cfg_path.is_file():
         return {}
     try:
@@ -347,27 +355,25 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
     if not model_path.is_file():
         raise ConfigError(f"No model at {model_path}")
     run_cfg = read_run_config(model_path)
+    cfg_file = run_folder(model_path) / "config.yaml"  # for messages
     algo = args.algo or run_cfg.get("algo")
     if algo is None:
         raise ConfigError(
-            f"{model_path.parent / 'config.yaml'} is missing or names no algo: give --algo "
+            f"{cfg_file} is missing or names no algo: give --algo "
             f"({'|'.join(ALGOS)}) for the model {model_path}"
         )
     if run_cfg.get("algo") is not None and args.algo is not None and args.algo != run_cfg["algo"]:
-        raise ConfigError(
-            f"--algo {args.algo} contradicts {model_path.parent / 'config.yaml'} "
-            f"(algo: {run_cfg['algo']})"
-        )
+        raise ConfigError(f"--algo {args.algo} contradicts {cfg_file} (algo: {run_cfg['algo']})")
     env_id = args.env or run_cfg.get("env_id")
     if not isinstance(env_id, str):
-        raise ConfigError(f"{model_path.parent / 'config.yaml'} names no env_id: give --env")
+        raise ConfigError(f"{cfg_file} names no env_id: give --env")
     same_env = env_id == run_cfg.get("env_id")
     named = list(run_cfg.get("gym_packages") or [])
     if args.gym_packages is not None:
         packages = tuple(args.gym_packages)
     elif named:  # a file names them: imported only when the user names them too
         raise ConfigError(
-            f"{model_path.parent / 'config.yaml'} names gym_packages {named}; evaluate imports "
+            f"{cfg_file} names gym_packages {named}; evaluate imports "
             f"modules only when you name them: add --gym-packages {' '.join(named)} "
             "(it imports them: trust the run folder first)"
         )
@@ -410,7 +416,7 @@ def cmd_evaluate(args: argparse.Namespace, command: str) -> int:
             run_cfg.get("shield_intervention_penalty", DEFAULT_INTERVENTION_PENALTY),
         )
     except ConfigError as exc:
-        raise ConfigError(f"{model_path.parent / 'config.yaml'}: {exc}") from exc
+        raise ConfigError(f"{cfg_file}: {exc}") from exc
     from safe_joint_env.train.run import EnvSetting
 
     box_critic = bool(run_cfg.get("shield_box_critic") or False)  # null: false
@@ -473,7 +479,7 @@ def _evaluation_adapter(
     from safe_joint_env.train.config import load_adapter
     from safe_joint_env.train.run import ADAPTER_FILE, resolve_adapter
 
-    path = model_path.parent / ADAPTER_FILE
+    path = run_folder(model_path) / ADAPTER_FILE
     if use_run and path.is_file():
         try:
             data = json.loads(path.read_text())
